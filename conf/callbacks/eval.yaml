@@ -1,0 +1,2 @@
+rich_progress_bar:
+  _target_: lightning.pytorch.callbacks.RichProgressBar

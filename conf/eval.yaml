@@ -1,0 +1,17 @@
+# python eval.py [group=option ...] ckpt_path=... (ckpt_path is optional for heads without weights)
+defaults:
+  - _self_
+  - data: sphere
+  - pnp: ransac_epnp
+  - model: pnp_stage
+  - trainer: default
+  - logger: csv
+  - callbacks: eval
+  - paths: default
+  - hydra: default
+  - experiment: null
+  - debug: null
+
+task_name: eval
+seed: 42
+ckpt_path: null

@@ -1,0 +1,14 @@
+# PnP stage: a head trained with the pose loss L_p on correspondences.
+_target_: dgecn.modules.PnPStage
+loss_num_points: 500
+symmetric_loss: true
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1.0e-3
+  weight_decay: 1.0e-4
+scheduler:
+  _target_: torch.optim.lr_scheduler.CosineAnnealingLR
+  _partial_: true
+  T_max: ${trainer.max_epochs}
+  eta_min: 1.0e-5

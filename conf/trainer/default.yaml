@@ -1,0 +1,10 @@
+_target_: lightning.pytorch.Trainer
+default_root_dir: ${paths.output_dir}
+min_epochs: 1
+max_epochs: 30
+accelerator: auto
+devices: 1
+check_val_every_n_epoch: 1
+log_every_n_steps: 20
+gradient_clip_val: 5.0
+deterministic: false

@@ -1,0 +1,1 @@
+"""Datasets and LightningDataModules: BOP file I/O and the synthetic sphere benchmark."""

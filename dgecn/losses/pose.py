@@ -1,0 +1,40 @@
+"""L_p: the point-matching pose loss (PoseCNN / DeepIM), optionally symmetry-aware."""
+
+from __future__ import annotations
+
+import torch
+
+from ..geometry import transform
+
+__all__ = ["point_matching_loss"]
+
+
+def point_matching_loss(
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    points: torch.Tensor,
+    sym_R: torch.Tensor | None = None,
+    sym_t: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """Mean distance of model points under the predicted and the GT pose (paper eq. L_p).
+
+    With symmetries, the GT pose is replaced by the closest equivalent one: the minimum over
+    ``(R_gt S_R, R_gt S_t + t_gt)``.
+
+    Args:
+        R_pred, R_gt: ``(N, 3, 3)``; t_pred, t_gt: ``(N, 3)`` metres.
+        points: ``(N, P, 3)`` model points (e.g. the 3D keypoints), metres.
+        sym_R: ``(N, S, 3, 3)``; sym_t: ``(N, S, 3)`` metres (identity included), or ``None``.
+
+    Returns:
+        ``(N,)`` metres.
+    """
+    p_pred = transform(points, R_pred, t_pred)  # (N, P, 3)
+    if sym_R is None:
+        return (p_pred - transform(points, R_gt, t_gt)).norm(dim=-1).mean(-1)
+    R_gt_s = R_gt[:, None] @ sym_R  # (N, S, 3, 3)
+    t_gt_s = (R_gt[:, None] @ sym_t[..., None])[..., 0] + t_gt[:, None]
+    p_gt = transform(points[:, None], R_gt_s, t_gt_s)  # (N, S, P, 3)
+    return (p_pred[:, None] - p_gt).norm(dim=-1).mean(-1).min(dim=1).values

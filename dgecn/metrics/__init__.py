@@ -1,0 +1,25 @@
+"""Pose metrics: functional BOP-style errors, recall/AUC summaries and the ``PoseMetrics`` Metric."""
+
+from .functional import (
+    RECALL_KEYS,
+    add,
+    adi,
+    auc_thresholds,
+    auc_vocap,
+    proj,
+    proj_sym,
+    summarize_pose_errors,
+)
+from .pose_metrics import PoseMetrics
+
+__all__ = [
+    "RECALL_KEYS",
+    "PoseMetrics",
+    "add",
+    "adi",
+    "auc_thresholds",
+    "auc_vocap",
+    "proj",
+    "proj_sym",
+    "summarize_pose_errors",
+]

@@ -1,0 +1,214 @@
+"""Pose error functions (BOP toolkit ``pose_error.py`` definitions) and recall/AUC summaries.
+
+Errors are in metres (``add``, ``adi``) or pixels (``proj``); all are batched over leading
+dimensions. A failed estimate is represented by an infinite error.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import torch
+
+from ..geometry import project, transform
+
+__all__ = [
+    "add",
+    "adi",
+    "proj",
+    "proj_sym",
+    "auc_vocap",
+    "auc_thresholds",
+    "summarize_pose_errors",
+    "RECALL_KEYS",
+]
+
+
+def add(R_pred: torch.Tensor, t_pred: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    """ADD: mean distance between model points under the two poses.
+
+    Args:
+        R_pred, R_gt: ``(*, 3, 3)``.
+        t_pred, t_gt: ``(*, 3)`` metres.
+        points: ``(N, 3)`` or ``(*, N, 3)`` model points, metres.
+
+    Returns:
+        ``(*,)`` metres.
+    """
+    return (transform(points, R_pred, t_pred) - transform(points, R_gt, t_gt)).norm(dim=-1).mean(-1)
+
+
+def adi(
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    points: torch.Tensor,
+    max_elements: int = 1 << 24,
+) -> torch.Tensor:
+    """ADI / ADD-S: mean over GT-posed points of the distance to the nearest predicted-posed point.
+
+    Computed in chunks of GT points so that at most ``max_elements`` distances are held at
+    once (a 10k-point model at batch 64 stays within a few hundred MB).
+
+    Returns:
+        ``(*,)`` metres.
+    """
+    p_pred = transform(points, R_pred, t_pred)  # (*, N, 3)
+    p_gt = transform(points, R_gt, t_gt)
+    batch = p_gt.shape[:-2]
+    n = p_gt.shape[-2]
+    p_pred = p_pred.reshape(-1, n, 3)
+    p_gt = p_gt.reshape(-1, n, 3)
+    chunk = max(1, max_elements // max(1, p_gt.shape[0] * n))
+    mins = []
+    for s in range(0, n, chunk):
+        d = torch.cdist(p_gt[:, s : s + chunk], p_pred, compute_mode="donot_use_mm_for_euclid_dist")
+        mins.append(d.min(dim=-1).values)
+    return torch.cat(mins, dim=-1).mean(-1).reshape(batch)
+
+
+def proj(
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    K: torch.Tensor,
+    points: torch.Tensor,
+) -> torch.Tensor:
+    """REP / 2D projection error: mean pixel distance between the projected model points.
+
+    Args:
+        K: ``(*, 3, 3)`` intrinsics.
+
+    Returns:
+        ``(*,)`` pixels.
+    """
+    uv_pred = project(transform(points, R_pred, t_pred), K)
+    uv_gt = project(transform(points, R_gt, t_gt), K)
+    return (uv_pred - uv_gt).norm(dim=-1).mean(-1)
+
+
+def proj_sym(
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    K: torch.Tensor,
+    points: torch.Tensor,
+    sym_R: torch.Tensor,
+    sym_t: torch.Tensor,
+) -> torch.Tensor:
+    """Symmetric REP: minimum of ``proj`` over the GT poses made equivalent by the symmetries.
+
+    Args:
+        R_pred, t_pred, R_gt, t_gt, K: as in ``proj``, with leading dims ``(B,)``.
+        points: ``(N, 3)``.
+        sym_R: ``(S, 3, 3)``; sym_t: ``(S, 3)`` metres (identity included).
+
+    Returns:
+        ``(B,)`` pixels.
+    """
+    R_gt_s = R_gt[:, None] @ sym_R[None]  # (B, S, 3, 3)
+    t_gt_s = (R_gt[:, None] @ sym_t[None, ..., None])[..., 0] + t_gt[:, None]
+    S = sym_R.shape[0]
+    e = proj(
+        R_pred[:, None].expand(-1, S, -1, -1),
+        t_pred[:, None].expand(-1, S, -1),
+        R_gt_s,
+        t_gt_s,
+        K[:, None].expand(-1, S, -1, -1),
+        points,
+    )
+    return e.min(dim=-1).values
+
+
+def auc_vocap(errors: torch.Tensor, max_threshold: float = 0.1) -> float:
+    """Area under the accuracy-threshold curve up to ``max_threshold``, normalised to [0, 1].
+
+    Exactly the YCB-Video toolbox's ``VOCap`` as used for the ADD(-S) AUC: errors above the
+    threshold (and non-finite ones) count as failures, the curve is the fraction of instances
+    with error <= d, integrated as a step function from 0 to ``max_threshold``.
+
+    Args:
+        errors: ``(N,)`` (metres for ADD/ADD-S); ``N = 0`` gives 0.
+    """
+    d = errors.detach().double().flatten().cpu()
+    n = d.numel()
+    if n == 0:
+        return 0.0
+    d = torch.where(torch.isnan(d) | (d > max_threshold), torch.full_like(d, float("inf")), d)
+    d, _ = torch.sort(d)
+    acc = torch.arange(1, n + 1, dtype=torch.float64) / n
+    finite = torch.isfinite(d)
+    rec, prec = d[finite], acc[finite]
+    if rec.numel() == 0:
+        return 0.0
+    mrec = torch.cat((torch.zeros(1, dtype=torch.float64), rec, torch.tensor([max_threshold], dtype=torch.float64)))
+    mpre = torch.cat((torch.zeros(1, dtype=torch.float64), prec, prec[-1:]))
+    mpre = torch.cummax(mpre, dim=0).values
+    i = torch.nonzero(mrec[1:] != mrec[:-1]).flatten() + 1
+    return float(((mrec[i] - mrec[i - 1]) * mpre[i]).sum() / max_threshold)
+
+
+def auc_thresholds(errors: torch.Tensor, thresholds: Sequence[float] | torch.Tensor) -> float:
+    """Mean recall over a list of thresholds (GDR-Net's AUC, e.g. 1..10 cm): in [0, 1].
+
+    Recall at ``th`` is the fraction of ``errors`` strictly below ``th``; non-finite errors fail.
+    """
+    e = errors.detach().double().flatten().cpu()
+    th = torch.as_tensor(thresholds, dtype=torch.float64).flatten()
+    if e.numel() == 0 or th.numel() == 0:
+        return 0.0
+    e = torch.nan_to_num(e, nan=float("inf"))
+    return float((e[None, :] < th[:, None]).double().mean())
+
+
+RECALL_KEYS = ("ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n")
+
+
+def summarize_pose_errors(
+    obj_ids: torch.Tensor,
+    err_ad: torch.Tensor,
+    err_adi: torch.Tensor,
+    err_rep: torch.Tensor,
+    diameters: Mapping[int, float],
+    auc_max_threshold: float = 0.1,
+) -> dict:
+    """Per-object recalls and their mean over objects (as papers report them).
+
+    Args:
+        obj_ids: ``(N,)`` BOP object ids.
+        err_ad: ``(N,)`` ADD(-S) in metres (ADD-S for symmetric objects), ``inf`` = failure.
+        err_adi: ``(N,)`` ADD-S in metres.
+        err_rep: ``(N,)`` REP in pixels (symmetric REP for symmetric objects).
+        diameters: ``obj_id -> diameter`` in metres.
+
+    Returns:
+        ``{"per_object": {"<obj_id>": {key: value}}, "mean": {key: value}}`` with the keys
+        ``RECALL_KEYS``: recalls and AUCs in percent, ``n`` the number of GT instances. Objects
+        with no instance are omitted.
+    """
+    per_object: dict[str, dict[str, float]] = {}
+    ids = obj_ids.detach().long().cpu()
+    ad, ai, rep = (torch.nan_to_num(x.detach().double().cpu(), nan=float("inf")) for x in (err_ad, err_adi, err_rep))
+    for oid in sorted(set(ids.tolist())):
+        if oid not in diameters:
+            raise KeyError(f"object id {oid} has no diameter (known objects: {sorted(diameters)})")
+        m = ids == oid
+        diam = float(diameters[oid])
+        per_object[str(oid)] = {
+            "ad_0.02d": 100.0 * float((ad[m] < 0.02 * diam).double().mean()),
+            "ad_0.05d": 100.0 * float((ad[m] < 0.05 * diam).double().mean()),
+            "ad_0.1d": 100.0 * float((ad[m] < 0.1 * diam).double().mean()),
+            "rep_5px": 100.0 * float((rep[m] < 5.0).double().mean()),
+            "auc_adds": 100.0 * auc_vocap(ai[m], auc_max_threshold),
+            "auc_ad": 100.0 * auc_vocap(ad[m], auc_max_threshold),
+            "n": int(m.sum()),
+        }
+    mean: dict[str, float] = {}
+    if per_object:
+        for k in RECALL_KEYS:
+            vals = [v[k] for v in per_object.values()]
+            mean[k] = int(sum(vals)) if k == "n" else sum(vals) / len(vals)
+    return {"per_object": per_object, "mean": mean}

@@ -1,0 +1,99 @@
+"""``PoseMetrics``: a torchmetrics ``Metric`` accumulating per-instance pose errors."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+from torchmetrics import Metric
+from torchmetrics.utilities import dim_zero_cat
+
+from ..objects import ObjectModel
+from .functional import add, adi, proj, proj_sym, summarize_pose_errors
+
+__all__ = ["PoseMetrics"]
+
+
+class PoseMetrics(Metric):
+    """Accumulates ADD, ADD-S, ADD(-S) and REP per GT instance, with the object id.
+
+    ``update`` takes one row per ground-truth instance; a GT instance with no prediction is
+    passed with ``valid=False`` and counts as a failure (infinite errors). States are
+    concatenated across processes (``dist_reduce_fx="cat"``), so ``compute`` gives the same
+    result under DDP as on one process.
+
+    ``compute`` returns ``summarize_pose_errors``'s dict (recalls in percent, per object and the
+    mean over objects) plus ``"add_mean"``: the mean plain ADD in metres over valid estimates,
+    and ``"n_invalid"``.
+    """
+
+    full_state_update = False
+
+    def __init__(self, objects: Mapping[int, ObjectModel], auc_max_threshold: float = 0.1, **kwargs) -> None:
+        super().__init__(**kwargs)
+        if not objects:
+            raise ValueError("PoseMetrics needs at least one object")
+        self.objects = dict(objects)
+        self.auc_max_threshold = auc_max_threshold
+        for name in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep"):
+            self.add_state(name, default=[], dist_reduce_fx="cat")
+
+    def update(
+        self,
+        obj_id: torch.Tensor,
+        R_pred: torch.Tensor,
+        t_pred: torch.Tensor,
+        R_gt: torch.Tensor,
+        t_gt: torch.Tensor,
+        K: torch.Tensor,
+        valid: torch.Tensor | None = None,
+    ) -> None:
+        """Args: ``obj_id (B,)``, ``R_* (B,3,3)``, ``t_* (B,3)`` metres, ``K (B,3,3)``, ``valid (B,)``."""
+        B = obj_id.shape[0]
+        if valid is None:
+            valid = torch.ones(B, dtype=torch.bool, device=obj_id.device)
+        e_add = torch.full((B,), float("inf"), dtype=torch.float64, device=obj_id.device)
+        e_adi, e_ad, e_rep = e_add.clone(), e_add.clone(), e_add.clone()
+        for oid in obj_id.unique().tolist():
+            if oid not in self.objects:
+                raise KeyError(f"PoseMetrics: object id {oid} is not among the known objects {sorted(self.objects)}")
+            o = self.objects[oid]
+            m = (obj_id == oid) & valid.bool() & torch.isfinite(R_pred).flatten(1).all(1) & torch.isfinite(t_pred).all(1)
+            if not m.any():
+                continue
+            pts = o.points.to(R_pred.device, torch.float64)
+            args = [x[m].double() for x in (R_pred, t_pred, R_gt, t_gt)]
+            e_add[m] = add(*args, pts)
+            e_adi[m] = adi(*args, pts)
+            e_ad[m] = e_adi[m] if o.symmetric else e_add[m]
+            if o.symmetric:
+                e_rep[m] = proj_sym(*args, K[m].double(), pts, o.sym_R.to(pts), o.sym_t.to(pts))
+            else:
+                e_rep[m] = proj(*args, K[m].double(), pts)
+        self.obj_id.append(obj_id.long())
+        self.err_add.append(e_add)
+        self.err_adi.append(e_adi)
+        self.err_ad.append(e_ad)
+        self.err_rep.append(e_rep)
+
+    def errors(self) -> dict[str, torch.Tensor]:
+        """The accumulated per-instance errors, concatenated (synced under DDP in ``compute``)."""
+        return {
+            k: dim_zero_cat(getattr(self, k)) if getattr(self, k) else torch.empty(0)
+            for k in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep")
+        }
+
+    def compute(self) -> dict:
+        e = self.errors()
+        out = summarize_pose_errors(
+            e["obj_id"],
+            e["err_ad"],
+            e["err_adi"],
+            e["err_rep"],
+            {k: o.diameter for k, o in self.objects.items()},
+            self.auc_max_threshold,
+        )
+        finite = torch.isfinite(e["err_add"])
+        out["add_mean"] = float(e["err_add"][finite].mean()) if finite.any() else float("nan")
+        out["n_invalid"] = int((~finite).sum())
+        return out

@@ -1,0 +1,104 @@
+"""Train and evaluate from a composed Hydra config (the logic behind ``train.py``/``eval.py``)."""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import DictConfig, OmegaConf
+
+log = logging.getLogger(__name__)
+
+__all__ = ["train", "evaluate", "build", "write_metrics"]
+
+
+def _instantiate_group(cfg: DictConfig | None) -> list[Any]:
+    """Instantiate every entry with a ``_target_`` of a callbacks/logger group."""
+    if not cfg:
+        return []
+    return [instantiate(c) for c in cfg.values() if isinstance(c, DictConfig) and "_target_" in c]
+
+
+def _hydra_info() -> dict:
+    """Config choices and overrides of the current Hydra run (empty outside ``@hydra.main``)."""
+    try:
+        hc = HydraConfig.get()
+    except ValueError:
+        return {}
+    choices = {k: v for k, v in OmegaConf.to_container(hc.runtime.choices).items() if not k.startswith("hydra/")}
+    return {"config_name": hc.job.config_name, "choices": choices, "overrides": list(hc.overrides.task)}
+
+
+def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
+    """Seed, then instantiate datamodule, PnP head, model, callbacks, loggers and trainer."""
+    if cfg.get("seed") is not None:
+        L.seed_everything(cfg.seed, workers=True)
+    log.info("datamodule <%s>", cfg.data._target_)
+    datamodule = instantiate(cfg.data)
+    log.info("pnp head <%s>", cfg.pnp._target_)
+    head = instantiate(cfg.pnp)
+    model = instantiate(cfg.model, head=head, objects=datamodule.objects)
+    trainer = instantiate(cfg.trainer, callbacks=_instantiate_group(cfg.get("callbacks")), logger=_instantiate_group(cfg.get("logger")) or False)
+    return datamodule, model, trainer
+
+
+def write_metrics(cfg: DictConfig, metrics: dict) -> Path:
+    """Write ``metrics.json`` (with the run's config choices) into the run directory."""
+    out_dir = Path(cfg.paths.output_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "metrics.json"
+    payload = {"task_name": cfg.get("task_name"), **_hydra_info(), **metrics}
+    path.write_text(json.dumps(payload, indent=2, default=float))
+    return path
+
+
+def _scalar_metrics(trainer: L.Trainer, prefix: str) -> dict[str, float]:
+    return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith(prefix) and v.numel() == 1}
+
+
+def train(cfg: DictConfig) -> dict:
+    """Fit (if the head has weights), test, write ``metrics.json``; returns the metrics dict."""
+    datamodule, model, trainer = build(cfg)
+    fit_metrics: dict[str, float] = {}
+    ckpt_for_test = None
+    if cfg.get("train", True):
+        if model.head.has_weights:
+            trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+            fit_metrics = _scalar_metrics(trainer, "val/") | _scalar_metrics(trainer, "train/")
+            best = getattr(trainer.checkpoint_callback, "best_model_path", "") if trainer.checkpoint_callback else ""
+            ckpt_for_test = best or None
+        else:
+            log.info("pnp head %s has no trainable weights: skipping fit", type(model.head).__name__)
+    test_summary: dict = {}
+    if cfg.get("test", True):
+        if ckpt_for_test:
+            log.info("testing the best checkpoint %s", ckpt_for_test)
+        trainer.test(model, datamodule=datamodule, ckpt_path=ckpt_for_test, weights_only=False)
+        test_summary = model.test_summary
+    metrics = {"fit": fit_metrics, "best_ckpt": ckpt_for_test, **test_summary}
+    path = write_metrics(cfg, metrics)
+    print(f"run directory: {path.parent}")
+    return metrics
+
+
+def evaluate(cfg: DictConfig) -> dict:
+    """Test a head (from ``ckpt_path`` when it has weights), write ``metrics.json``."""
+    datamodule, model, trainer = build(cfg)
+    ckpt = cfg.get("ckpt_path")
+    if ckpt is None and model.head.has_weights:
+        raise ValueError(
+            f"ckpt_path=... is required: pnp={_hydra_info().get('choices', {}).get('pnp', cfg.pnp._target_)} has trainable "
+            "weights (train it with train.py, then pass ckpt_path=<run dir>/checkpoints/last.ckpt)"
+        )
+    if ckpt is not None and not Path(ckpt).is_file():
+        raise FileNotFoundError(f"ckpt_path={ckpt}: no such checkpoint file")
+    trainer.test(model, datamodule=datamodule, ckpt_path=ckpt, weights_only=False)
+    metrics = {"ckpt_path": ckpt, **model.test_summary}
+    path = write_metrics(cfg, metrics)
+    print(f"run directory: {path.parent}")
+    return metrics

@@ -1,0 +1,21 @@
+"""Train a model: ``python train.py data=sphere pnp=pointnet`` (see README.md)."""
+
+import os
+
+os.environ.setdefault("DGECN_ROOT", os.path.dirname(os.path.abspath(__file__)))
+
+import hydra  # noqa: E402
+from omegaconf import DictConfig  # noqa: E402
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="train")
+def main(cfg: DictConfig) -> float | None:
+    from dgecn.run import train
+
+    metrics = train(cfg)
+    key = cfg.get("optimized_metric")
+    return metrics.get("fit", {}).get(key) if key else None
+
+
+if __name__ == "__main__":
+    main()
