@@ -78,10 +78,13 @@ class PoseMetrics(Metric):
 
     def errors(self) -> dict[str, torch.Tensor]:
         """The accumulated per-instance errors, concatenated (synced under DDP in ``compute``)."""
-        return {
-            k: dim_zero_cat(getattr(self, k)) if getattr(self, k) else torch.empty(0)
-            for k in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep")
-        }
+        out = {}
+        for k in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep"):
+            state = getattr(self, k)  # a list before sync, one tensor after it
+            if isinstance(state, list):
+                state = dim_zero_cat(state) if state else torch.empty(0, dtype=torch.long if k == "obj_id" else torch.float64)
+            out[k] = state
+        return out
 
     def compute(self) -> dict:
         e = self.errors()

@@ -13,12 +13,16 @@ from .base import PnPHead, PoseEstimate, decode_allo6d_site
 __all__ = ["PointNetPnP", "mlp"]
 
 
-def mlp(dims: Sequence[int], last_activation: bool = True) -> nn.Sequential:
-    """``Linear -> ReLU`` stack through ``dims`` (the last ReLU only if ``last_activation``)."""
+def mlp(dims: Sequence[int], last_activation: bool = True, norm: bool = False) -> nn.Sequential:
+    """``Linear [-> LayerNorm] -> ReLU`` stack through ``dims`` (the last activation only if
+    ``last_activation``). LayerNorm normalises each point's features on its own, so padding
+    and the other hypotheses of a group never influence a hypothesis (unlike BatchNorm)."""
     layers: list[nn.Module] = []
     for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
         layers.append(nn.Linear(a, b))
         if last_activation or i < len(dims) - 2:
+            if norm:
+                layers.append(nn.LayerNorm(b))
             layers.append(nn.ReLU(inplace=True))
     return nn.Sequential(*layers)
 
@@ -36,23 +40,27 @@ class PointNetPnP(PnPHead):
         hidden: width of the per-hypothesis MLP.
         num_layers: depth of the per-hypothesis MLP.
         fc: widths of the FC layers after pooling.
+        norm: LayerNorm after every hidden linear layer (much faster, steadier training).
     """
 
     differentiable = True
 
-    def __init__(self, num_groups: int = 8, hidden: int = 128, num_layers: int = 3, fc: Sequence[int] = (512, 256)) -> None:
+    def __init__(
+        self, num_groups: int = 8, hidden: int = 128, num_layers: int = 3, fc: Sequence[int] = (512, 256), norm: bool = True
+    ) -> None:
         super().__init__()
         if num_groups < 1:
             raise ValueError(f"pnp.num_groups must be >= 1, got {num_groups}")
         self.num_groups = num_groups
-        self.point_mlp = mlp([6] + [hidden] * num_layers)
-        self.fc = mlp([num_groups * hidden, *fc])
+        self.point_mlp = mlp([6] + [hidden] * num_layers, norm=norm)
+        self.fc = mlp([num_groups * hidden, *fc], norm=norm)
         self.rot = nn.Linear(fc[-1], 6)
         self.trans = nn.Linear(fc[-1], 3)
-        # start at the identity allocentric rotation and the RoI centre at unit SITE depth
-        nn.init.zeros_(self.rot.weight)
-        nn.init.zeros_(self.trans.weight)
+        # start near the identity allocentric rotation and the RoI centre at unit SITE depth
+        # (small random output weights: zero weights stall the layers below for many steps)
         with torch.no_grad():
+            self.rot.weight.mul_(0.1)
+            self.trans.weight.mul_(0.1)
             self.rot.bias.copy_(torch.tensor([1.0, 0, 0, 0, 1.0, 0]))
             self.trans.bias.copy_(torch.tensor([0.0, 0.0, 1.0]))
 

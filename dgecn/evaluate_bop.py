@@ -1,0 +1,203 @@
+"""Evaluate any BOP results CSV with the paper's metrics.
+
+    python -m dgecn.evaluate_bop --root DATASET --results RESULTS.csv --dataset lmo|ycbv --out DIR
+
+Needs only RGB-free files: ``models_eval/`` (+ ``models_info.json``), and per test scene
+``scene_gt.json`` and ``scene_camera.json``, plus the targets (``test_targets_bop19.json`` or
+``--targets FILE``: a BOP targets JSON, or a keyframe list with one ``SCENE/IMAGE`` per line such
+as PoseCNN's 2949 YCB-V keyframes).
+
+For each target (scene, image, object, ``inst_count``) the ``inst_count`` highest-scored
+estimates of that object in that image are matched greedily, in score order, to the GT
+instance with the smallest ADD(-S); GT instances left without an estimate count as failures.
+ADD-S (and the symmetric REP, the minimum over the symmetries in ``models_info.json``) is used
+for the dataset's symmetric objects. Writes ``DIR/metrics.json`` and ``DIR/table.md`` and prints
+the table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from datamodules import bop_io
+from datamodules.bop_datasets import get_dataset_info
+
+from .geometry import symmetry_transforms
+from .metrics import RECALL_KEYS, PoseMetrics, add, adi
+from .objects import ObjectModel
+
+__all__ = ["evaluate_bop_results", "load_targets", "format_table", "main"]
+
+
+def load_targets(path: Path, root: Path, split: str) -> list[dict]:
+    """BOP targets JSON, or a keyframe list (``SCENE/IMAGE`` per line: every GT object of
+    those images becomes a target with its instance count)."""
+    if path.suffix == ".json":
+        return bop_io.load_test_targets(path)
+    if not path.is_file():
+        raise bop_io.BOPFormatError(f"{path}: targets file not found")
+    targets = []
+    gt_cache: dict[int, dict] = {}
+    for n, line in enumerate(path.read_text().splitlines(), start=1):
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            scene_id, im_id = (int(x) for x in line.split("/"))
+        except ValueError as e:
+            raise bop_io.BOPFormatError(f"{path}: line {n}: expected SCENE/IMAGE, got {line!r}") from e
+        if scene_id not in gt_cache:
+            gt_cache[scene_id] = bop_io.load_scene_gt(root / split / f"{scene_id:06d}" / "scene_gt.json")
+        if im_id not in gt_cache[scene_id]:
+            raise bop_io.BOPFormatError(f"{path}: line {n}: image {im_id} not in scene {scene_id}'s scene_gt.json")
+        counts: dict[int, int] = defaultdict(int)
+        for g in gt_cache[scene_id][im_id]:
+            counts[g["obj_id"]] += 1
+        targets += [{"scene_id": scene_id, "im_id": im_id, "obj_id": o, "inst_count": c} for o, c in sorted(counts.items())]
+    return targets
+
+
+def _object_models(root: Path, models_dir: str, obj_ids: list[int], symmetric: set[int], names: dict[int, str]) -> dict[int, ObjectModel]:
+    info_path = root / models_dir / "models_info.json"
+    info = bop_io.load_models_info(info_path)
+    objects = {}
+    for oid in obj_ids:
+        if oid not in info:
+            raise bop_io.BOPFormatError(f"{info_path}: object {oid} (in the targets) is missing")
+        mesh = bop_io.load_model(root / models_dir / f"obj_{oid:06d}.ply")
+        sym_R, sym_t = symmetry_transforms(info[oid]["symmetries_discrete"], info[oid]["symmetries_continuous"])
+        objects[oid] = ObjectModel(
+            obj_id=oid,
+            points=torch.as_tensor(np.asarray(mesh.vertices), dtype=torch.float64),
+            diameter=info[oid]["diameter"],
+            symmetric=oid in symmetric,
+            sym_R=sym_R,
+            sym_t=sym_t,
+            name=names.get(oid, str(oid)),
+        )
+    return objects
+
+
+def evaluate_bop_results(
+    root: str | Path,
+    results: str | Path,
+    dataset: str,
+    targets: str | Path | None = None,
+    split: str | None = None,
+    models_dir: str = "models_eval",
+) -> dict:
+    """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets"}``."""
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"--root {root}: not a directory (expected a BOP dataset with models_eval/ and {split or 'test'}/)")
+    ds = get_dataset_info(dataset)
+    split = split or ds.test_split
+    tgt_path = Path(targets) if targets else root / "test_targets_bop19.json"
+    tgts = load_targets(tgt_path, root, split)
+    estimates: dict[tuple[int, int, int], list[bop_io.BOPResult]] = defaultdict(list)
+    for r in bop_io.load_bop_results(results):
+        estimates[(r.scene_id, r.im_id, r.obj_id)].append(r)
+    obj_ids = sorted({t["obj_id"] for t in tgts})
+    objects = _object_models(root, models_dir, obj_ids, set(ds.symmetric), ds.names)
+    metric = PoseMetrics(objects)
+    scenes: dict[int, tuple[dict, dict]] = {}
+    for t in tgts:
+        sid, iid, oid, count = t["scene_id"], t["im_id"], t["obj_id"], t["inst_count"]
+        if sid not in scenes:
+            sdir = root / split / f"{sid:06d}"
+            scenes[sid] = (bop_io.load_scene_gt(sdir / "scene_gt.json"), bop_io.load_scene_camera(sdir / "scene_camera.json"))
+        scene_gt, scene_cam = scenes[sid]
+        if iid not in scene_gt or iid not in scene_cam:
+            raise bop_io.BOPFormatError(f"{root / split / f'{sid:06d}'}: image {iid} of the targets is not in scene_gt.json/scene_camera.json")
+        gts = [g for g in scene_gt[iid] if g["obj_id"] == oid]
+        if len(gts) < count:
+            raise bop_io.BOPFormatError(f"{tgt_path}: scene {sid} image {iid} object {oid} has inst_count {count} but only {len(gts)} GT instances")
+        ests = sorted(estimates.get((sid, iid, oid), []), key=lambda r: -r.score)[:count]
+        o = objects[oid]
+        K = torch.as_tensor(scene_cam[iid]["K"], dtype=torch.float64)
+        R_gt = torch.as_tensor(np.stack([g["R"] for g in gts]), dtype=torch.float64)
+        t_gt = torch.as_tensor(np.stack([g["t"] for g in gts]), dtype=torch.float64)
+        free = list(range(len(gts)))
+        R_pred = torch.eye(3, dtype=torch.float64).repeat(count, 1, 1)
+        t_pred = torch.zeros(count, 3, dtype=torch.float64)
+        gt_rows, valid = [], torch.zeros(count, dtype=torch.bool)
+        for k, e in enumerate(ests):
+            R_e = torch.as_tensor(e.R, dtype=torch.float64)[None].expand(len(free), 3, 3)
+            t_e = torch.as_tensor(e.t, dtype=torch.float64)[None].expand(len(free), 3)
+            err = (adi if o.symmetric else add)(R_e, t_e, R_gt[free], t_gt[free], o.points)
+            j = free.pop(int(err.argmin()))
+            gt_rows.append(j)
+            R_pred[k], t_pred[k], valid[k] = R_e[0], t_e[0], True
+        # GT instances without an estimate: failures
+        gt_rows += free[: count - len(ests)]
+        rows = torch.as_tensor(gt_rows)
+        metric.update(torch.full((count,), oid), R_pred, t_pred, R_gt[rows], t_gt[rows], K.expand(count, 3, 3), valid)
+    out = metric.compute()
+    return {
+        "per_object": out["per_object"],
+        "mean": out["mean"],
+        "names": {str(k): o.label for k, o in objects.items()},
+        "symmetric": sorted(k for k, o in objects.items() if o.symmetric),
+        "n_targets": len(tgts),
+    }
+
+
+_ROW_NAMES = {
+    "ad_0.02d": "ADD(-S) 0.02d",
+    "ad_0.05d": "ADD(-S) 0.05d",
+    "ad_0.1d": "ADD(-S) 0.1d",
+    "rep_5px": "REP@5px",
+    "auc_adds": "AUC ADD-S",
+    "auc_ad": "AUC ADD(-S)",
+    "n": "instances",
+}
+
+
+def format_table(summary: dict) -> str:
+    """Markdown table in the paper's layout: objects as columns ("(s)" = symmetric), then Mean."""
+    oids = list(summary["per_object"])
+    sym = {str(s) for s in summary.get("symmetric", [])}
+    names = summary.get("names", {})
+    header = ["Metric"] + [names.get(o, o) + (" (s)" if o in sym else "") for o in oids] + ["Mean"]
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    for key in RECALL_KEYS:
+        vals = [summary["per_object"][o][key] for o in oids] + [summary["mean"].get(key, float("nan"))]
+        cells = [str(int(v)) if key == "n" else f"{v:.1f}" for v in vals]
+        lines.append("| " + " | ".join([_ROW_NAMES[key]] + cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m dgecn.evaluate_bop", description=__doc__.split("\n\n")[0])
+    p.add_argument("--root", required=True, help="BOP dataset root (holds models_eval/ and the test split)")
+    p.add_argument("--results", required=True, help="BOP results CSV (scene_id,im_id,obj_id,score,R,t,time)")
+    p.add_argument("--dataset", required=True, choices=["lmo", "ycbv"])
+    p.add_argument("--out", required=True, help="output directory for metrics.json and table.md")
+    p.add_argument("--targets", default=None, help="targets JSON or keyframe list (default ROOT/test_targets_bop19.json)")
+    p.add_argument("--split", default=None, help="test split folder (default: test)")
+    p.add_argument("--models-dir", default="models_eval")
+    a = p.parse_args(argv)
+    try:
+        summary = evaluate_bop_results(a.root, a.results, a.dataset, a.targets, a.split, a.models_dir)
+    except (bop_io.BOPFormatError, FileNotFoundError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "metrics.json").write_text(json.dumps({"per_object": summary["per_object"], "mean": summary["mean"]}, indent=2))
+    table = format_table(summary)
+    (out / "table.md").write_text(table)
+    print(table)
+    print(f"wrote {out / 'metrics.json'} and {out / 'table.md'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,96 @@
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+from dgecn.run import evaluate, train
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = [
+    "data.num_train=16",
+    "data.num_val=8",
+    "data.num_test=8",
+    "data.batch_size=8",
+    "data.test_sigmas=[0,6]",
+    "data.test_outlier_ratio=0.1",
+    "logger=csv",
+    "trainer=cpu",
+]
+
+
+def cfg_for(name: str, tmp_path: Path, overrides: list[str]):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        return compose(name, overrides=[*TINY, f"paths.output_dir={tmp_path}", *overrides])
+
+
+def read_metrics(path: Path) -> dict:
+    return json.loads((path / "metrics.json").read_text())
+
+
+def test_train_fast_dev_run_writes_metrics(tmp_path):
+    cfg = cfg_for("train", tmp_path, ["pnp=pointnet", "debug=fdr"])
+    train(cfg)
+    m = read_metrics(tmp_path)
+    assert m["task_name"] == "train"
+    rows = m["per_condition"]
+    assert [(r["sigma"], r["outlier_ratio"]) for r in rows] == [(0.0, 0.1), (6.0, 0.1)]
+    for r in rows:
+        assert set(r) >= {"sigma", "outlier_ratio", "add_mean", "add_recall_0.1d", "rep_recall_5px", "n"}
+        assert r["n"] == 8 and r["add_mean"] > 0
+    assert "train/loss" in m["fit"] and "val/add_mean" in m["fit"]
+
+
+def test_eval_ransac_epnp_without_checkpoint(tmp_path):
+    cfg = cfg_for("eval", tmp_path, ["pnp=ransac_epnp", "data.test_sigmas=[0]"])
+    evaluate(cfg)
+    (row,) = read_metrics(tmp_path)["per_condition"]
+    assert row["sigma"] == 0.0 and row["n"] == 8
+    assert row["add_recall_0.1d"] == 100.0 and row["add_mean"] < 1e-3
+
+
+def test_eval_learned_head_needs_a_checkpoint(tmp_path):
+    with pytest.raises(ValueError, match="ckpt_path"):
+        evaluate(cfg_for("eval", tmp_path, ["pnp=pointnet"]))
+    with pytest.raises(FileNotFoundError, match="no such checkpoint"):
+        evaluate(cfg_for("eval", tmp_path, ["pnp=pointnet", f"ckpt_path={tmp_path / 'missing.ckpt'}"]))
+
+
+def test_checkpoint_round_trip_reproduces_test_metrics(tmp_path):
+    run = tmp_path / "run"
+    cfg = cfg_for("train", run, ["pnp=pointnet", "trainer.max_epochs=1", "callbacks=default", "callbacks.rich_progress_bar=null"])
+    train(cfg)
+    trained = read_metrics(run)
+    ckpt = Path(trained["best_ckpt"])
+    assert ckpt.is_file() and (run / "checkpoints" / "last.ckpt").is_file()
+    ev = tmp_path / "eval"
+    evaluate(cfg_for("eval", ev, ["pnp=pointnet", f"ckpt_path={ckpt}"]))
+    again = read_metrics(ev)["per_condition"]
+    for a, b in zip(trained["per_condition"], again):
+        assert a["add_mean"] == pytest.approx(b["add_mean"], rel=1e-5)
+
+
+def run_cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+
+
+def test_wrong_group_option_lists_the_valid_ones():
+    p = run_cli("train.py", "pnp=nope")
+    assert p.returncode != 0
+    assert "Could not find 'pnp/nope'" in p.stderr
+    assert "pointnet" in p.stderr and "ransac_epnp" in p.stderr
+
+
+def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):
+    p = run_cli(
+        "train.py", "-m", "pnp=ransac_epnp,pointnet", "debug=fdr", *TINY, "data.test_sigmas=[0]",
+        f"hydra.sweep.dir={tmp_path}",
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    files = sorted(tmp_path.glob("*/metrics.json"))
+    assert len(files) == 2
+    choices = [json.loads(f.read_text())["choices"]["pnp"] for f in files]
+    assert choices == ["ransac_epnp", "pointnet"]
+    assert json.loads(files[0].read_text())["per_condition"][0]["add_recall_0.1d"] == 100.0

@@ -1,0 +1,192 @@
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+from scipy.spatial import cKDTree
+
+from dgecn.geometry import axis_angle_to_matrix, symmetry_transforms
+from dgecn.metrics import PoseMetrics, add, adi, auc_thresholds, auc_vocap, proj, proj_sym, summarize_pose_errors
+from dgecn.objects import ObjectModel
+
+from .conftest import random_rotations
+
+
+# --- independent numpy references written from the BOP toolkit definitions (pose_error.py)
+def np_transform(pts, R, t):
+    return pts @ R.T + t
+
+
+def np_add(R_e, t_e, R_g, t_g, pts):
+    return np.linalg.norm(np_transform(pts, R_e, t_e) - np_transform(pts, R_g, t_g), axis=1).mean()
+
+
+def np_adi(R_e, t_e, R_g, t_g, pts):
+    nn_dists, _ = cKDTree(np_transform(pts, R_e, t_e)).query(np_transform(pts, R_g, t_g), k=1)
+    return nn_dists.mean()
+
+
+def np_proj(R_e, t_e, R_g, t_g, K, pts):
+    def p(x):
+        uvw = x @ K.T
+        return uvw[:, :2] / uvw[:, 2:]
+
+    return np.linalg.norm(p(np_transform(pts, R_e, t_e)) - p(np_transform(pts, R_g, t_g)), axis=1).mean()
+
+
+@pytest.fixture
+def poses():
+    g = torch.Generator().manual_seed(0)
+    n = 6
+    R_gt, R_pred = random_rotations(n, 1), random_rotations(n, 2)
+    t_gt = torch.rand(n, 3, generator=g, dtype=torch.float64) * 0.2 + torch.tensor([0, 0, 1.0], dtype=torch.float64)
+    t_pred = t_gt + 0.01 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+    pts = torch.rand(300, 3, generator=g, dtype=torch.float64) * 0.1 - 0.05
+    return R_pred, t_pred, R_gt, t_gt, pts
+
+
+def test_add_adi_proj_match_bop_definitions(poses, K64):
+    R_pred, t_pred, R_gt, t_gt, pts = poses
+    e_add, e_adi = add(*poses), adi(*poses)
+    e_proj = proj(R_pred, t_pred, R_gt, t_gt, K64.expand(6, 3, 3), pts)
+    for i in range(6):
+        args = (R_pred[i].numpy(), t_pred[i].numpy(), R_gt[i].numpy(), t_gt[i].numpy())
+        assert e_add[i].item() == pytest.approx(np_add(*args, pts.numpy()), rel=1e-10)
+        assert e_adi[i].item() == pytest.approx(np_adi(*args, pts.numpy()), rel=1e-10)
+        assert e_proj[i].item() == pytest.approx(np_proj(*args, K64.numpy(), pts.numpy()), rel=1e-10)
+    assert (e_adi <= e_add + 1e-12).all()
+
+
+def test_adi_chunking_gives_the_same_result(poses):
+    full = adi(*poses)
+    tiny_chunks = adi(*poses, max_elements=1000)
+    assert torch.allclose(full, tiny_chunks)
+
+
+def test_adi_is_zero_for_a_symmetric_pose():
+    # points on a circle about z: rotating about z by the sampling step maps the set onto itself
+    ang = torch.arange(36, dtype=torch.float64) * (2 * math.pi / 36)
+    pts = torch.stack((0.05 * ang.cos(), 0.05 * ang.sin(), torch.zeros_like(ang)), -1)
+    R_sym = axis_angle_to_matrix(torch.tensor([0, 0, 2 * math.pi / 36 * 5], dtype=torch.float64))[None]
+    t = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+    eye = torch.eye(3, dtype=torch.float64)[None]
+    assert adi(R_sym, t, eye, t, pts).item() < 1e-12
+    assert add(R_sym, t, eye, t, pts).item() > 0.03
+
+
+def test_proj_sym_takes_the_minimum_over_symmetries(K64):
+    pts = torch.tensor([[0.05, 0.0, 0.0], [-0.05, 0.0, 0.0], [0.0, 0.02, 0.0], [0.0, -0.02, 0.0]], dtype=torch.float64)
+    flip = axis_angle_to_matrix(torch.tensor([0, 0, math.pi], dtype=torch.float64))
+    sym_R = torch.stack((torch.eye(3, dtype=torch.float64), flip))
+    sym_t = torch.zeros(2, 3, dtype=torch.float64)
+    t = torch.tensor([[0.0, 0.0, 1.0]], dtype=torch.float64)
+    R_pred = flip[None]
+    eye = torch.eye(3, dtype=torch.float64)[None]
+    assert proj(R_pred, t, eye, t, K64[None], pts).item() > 10
+    assert proj_sym(R_pred, t, eye, t, K64[None], pts, sym_R, sym_t).item() < 1e-9
+
+
+def test_auc_vocap_hand_computed():
+    # d sorted = [0.01, 0.03, inf]; accuracy = [1/3, 2/3, 1]
+    # mrec = [0, .01, .03, .1], mpre = [0, 1/3, 2/3, 2/3] -> (0.01/3 + 0.02*2/3 + 0.07*2/3) * 10
+    e = torch.tensor([0.03, 0.2, 0.01])
+    assert auc_vocap(e, 0.1) == pytest.approx((0.01 / 3 + 0.02 * 2 / 3 + 0.07 * 2 / 3) * 10)
+    assert auc_vocap(torch.tensor([float("inf"), float("nan")])) == 0.0
+    assert auc_vocap(torch.tensor([])) == 0.0
+    assert auc_vocap(torch.zeros(10)) == pytest.approx(1.0)
+    # errors spread uniformly over [0, 0.1] give about one half
+    assert auc_vocap(torch.linspace(0, 0.1, 10001)) == pytest.approx(0.5, abs=1e-3)
+
+
+def test_auc_thresholds_mean_recall():
+    e = torch.tensor([0.005, 0.015, 0.5, float("inf")])
+    th = torch.linspace(0.01, 0.1, 10)
+    # recall at 0.01: 1/4; at 0.02..0.1: 2/4
+    assert auc_thresholds(e, th) == pytest.approx((0.25 + 9 * 0.5) / 10)
+
+
+def test_summarize_recalls_and_mean_over_objects():
+    ids = torch.tensor([1, 1, 1, 1, 2, 2])
+    ad = torch.tensor([0.001, 0.004, 0.009, float("inf"), 0.0, 0.5])
+    out = summarize_pose_errors(ids, ad, ad, torch.tensor([1.0, 2.0, 6.0, 1.0, 0.0, 9.0]), {1: 0.1, 2: 1.0})
+    o1 = out["per_object"]["1"]
+    assert o1["ad_0.02d"] == pytest.approx(25.0)
+    assert o1["ad_0.05d"] == pytest.approx(50.0)
+    assert o1["ad_0.1d"] == pytest.approx(75.0)
+    assert o1["rep_5px"] == pytest.approx(75.0)
+    assert o1["n"] == 4
+    assert out["mean"]["ad_0.1d"] == pytest.approx((75.0 + 50.0) / 2)
+    assert out["mean"]["n"] == 6
+    with pytest.raises(KeyError, match="object id 3"):
+        summarize_pose_errors(torch.tensor([3]), ad[:1], ad[:1], ad[:1], {1: 0.1})
+
+
+def make_objects() -> dict[int, ObjectModel]:
+    g = torch.Generator().manual_seed(3)
+    pts = torch.rand(200, 3, generator=g, dtype=torch.float64) * 0.1 - 0.05
+    ang = torch.arange(72, dtype=torch.float64) * (2 * math.pi / 72)
+    ring = torch.stack((0.05 * ang.cos(), 0.05 * ang.sin(), torch.zeros_like(ang)), -1)
+    sym_R, sym_t = symmetry_transforms(continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 0]}])
+    return {
+        1: ObjectModel(1, pts, diameter=0.17, name="box"),
+        2: ObjectModel(2, ring, diameter=0.1, symmetric=True, sym_R=sym_R, sym_t=sym_t, name="ring"),
+    }
+
+
+def test_pose_metrics_perfect_symmetric_and_missing(K64):
+    m = PoseMetrics(make_objects())
+    eye = torch.eye(3, dtype=torch.float64).expand(4, 3, 3)
+    t = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(4, 3)
+    R_ring = axis_angle_to_matrix(torch.tensor([0, 0, 0.7], dtype=torch.float64))
+    R_pred = torch.stack((eye[0], eye[0], R_ring, R_ring))
+    valid = torch.tensor([True, False, True, True])
+    m.update(torch.tensor([1, 1, 2, 2]), R_pred, t, eye, t, K64.expand(4, 3, 3), valid)
+    out = m.compute()
+    assert out["per_object"]["1"]["ad_0.1d"] == pytest.approx(50.0)  # one perfect, one missing
+    assert out["per_object"]["2"]["ad_0.1d"] == pytest.approx(100.0)  # ADD-S forgives the rotation
+    assert out["per_object"]["2"]["rep_5px"] == pytest.approx(100.0)  # symmetric REP
+    assert out["n_invalid"] == 1
+    assert out["mean"]["n"] == 4
+    with pytest.raises(KeyError, match="object id 7"):
+        m.update(torch.tensor([7]), eye[:1], t[:1], eye[:1], t[:1], K64[None])
+
+
+def _ddp_worker(rank: int, world: int, init_file: str, out_file: str) -> None:
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
+    m = PoseMetrics(make_objects())
+    data = torch.load(out_file + ".data")
+    sl = slice(rank, None, world)
+    m.update(data["ids"][sl], data["R"][sl], data["t"][sl], data["R_gt"][sl], data["t_gt"][sl], data["K"][sl], data["valid"][sl])
+    out = m.compute()
+    with open(f"{out_file}.{rank}", "w") as f:
+        json.dump(out, f)
+    dist.destroy_process_group()
+
+
+def test_pose_metrics_sync_across_two_processes(tmp_path, K64):
+    g = torch.Generator().manual_seed(5)
+    n = 20
+    data = {
+        "ids": torch.tensor([1, 2] * (n // 2)),
+        "R": random_rotations(n, 7),
+        "t": torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64) + 0.01 * torch.randn(n, 3, generator=g, dtype=torch.float64),
+        "R_gt": torch.eye(3, dtype=torch.float64).expand(n, 3, 3).clone(),
+        "t_gt": torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(n, 3).clone(),
+        "K": K64.expand(n, 3, 3).clone(),
+        "valid": torch.rand(n, generator=g) > 0.2,
+    }
+    data["R"][::3] = torch.eye(3, dtype=torch.float64)  # some correct rotations
+    out_file = str(tmp_path / "out")
+    torch.save(data, out_file + ".data")
+    mp.spawn(_ddp_worker, args=(2, str(tmp_path / "init"), out_file), nprocs=2, join=True)
+    single = PoseMetrics(make_objects())
+    single.update(data["ids"], data["R"], data["t"], data["R_gt"], data["t_gt"], data["K"], data["valid"])
+    expect = json.loads(json.dumps(single.compute()))
+    for rank in range(2):
+        got = json.loads((tmp_path / f"out.{rank}").read_text())
+        assert got["mean"]["n"] == n
+        assert got["per_object"] == expect["per_object"]
+        assert got["add_mean"] == pytest.approx(expect["add_mean"])

@@ -1,0 +1,114 @@
+import pytest
+import torch
+
+from datamodules.sphere import SphereDataset, collate_correspondence_samples, cube_keypoints
+from dgecn.extractors import Correspondences
+from dgecn.losses import point_matching_loss
+from dgecn.metrics import add
+from dgecn.pnp import PointNetPnP, RansacEPnP
+from dgecn.pnp.base import PnPHead
+
+KP = torch.as_tensor(cube_keypoints())
+
+
+def batch(n=16, sigma=0.0, ratio=0.1, seed=0):
+    return collate_correspondence_samples([SphereDataset(n, sigma, ratio, seed=seed)[i] for i in range(n)])
+
+
+def test_ransac_epnp_exact_at_zero_noise_with_outliers():
+    b = batch(16, 0.0, 0.3)
+    est = RansacEPnP()(b["corr"])
+    assert est.valid.all()
+    e = add(est.R.double(), est.t.double(), b["R_gt"].double(), b["t_gt"].double(), KP)
+    assert e.max() < 1e-3
+
+
+def test_ransac_epnp_reports_failures_as_invalid():
+    b = batch(2, 0.0, 0.1)
+    corr = b["corr"]
+    corr.valid[1] = False  # no usable hypotheses
+    corr.valid[1, 0, :3] = True
+    est = RansacEPnP()(corr)
+    assert est.valid.tolist() == [True, False]
+    junk = Correspondences(**{**corr.__dict__, "x2d": torch.full_like(corr.x2d, float("nan"))})
+    assert not RansacEPnP()(junk).valid.any()
+
+
+def test_ransac_epnp_ignores_invalid_hypotheses():
+    b = batch(4, 0.0, 0.0)
+    corr = b["corr"]
+    corr.x2d[:, :, 100:] = 5000.0  # garbage, but flagged invalid
+    corr.valid[:, :, 100:] = False
+    est = RansacEPnP(adaptive_k=0.0, reprojection_error=1.0)(corr)
+    e = add(est.R.double(), est.t.double(), b["R_gt"].double(), b["t_gt"].double(), KP)
+    assert est.valid.all() and e.max() < 1e-3
+
+
+def test_ransac_epnp_config_validation():
+    with pytest.raises(ValueError, match="pnp.reprojection_error"):
+        RansacEPnP(reprojection_error=0)
+    with pytest.raises(ValueError, match="pnp.confidence"):
+        RansacEPnP(confidence=1.0)
+
+
+def test_pointnet_shapes_valid_rotation_and_order_invariance():
+    torch.manual_seed(0)
+    head = PointNetPnP()
+    # break the zero-initialised output layers so the test sees the whole network
+    torch.nn.init.normal_(head.rot.weight, std=0.1)
+    torch.nn.init.normal_(head.trans.weight, std=0.1)
+    b = batch(3, 5.0, 0.2)
+    corr = b["corr"]
+    est = head(corr)
+    assert est.R.shape == (3, 3, 3) and est.t.shape == (3, 3) and est.valid.all()
+    assert torch.allclose(est.R.transpose(-1, -2) @ est.R, torch.eye(3).expand(3, 3, 3), atol=1e-5)
+    perm = torch.randperm(corr.num_hypotheses)
+    shuffled = Correspondences(**{**corr.__dict__, "x2d": corr.x2d[:, :, perm], "x3d": corr.x3d[:, :, perm],
+                                  "weight": corr.weight[:, :, perm], "valid": corr.valid[:, :, perm], "feat": corr.feat[:, :, perm]})
+    est2 = head(shuffled)
+    assert torch.allclose(est.R, est2.R, atol=1e-5) and torch.allclose(est.t, est2.t, atol=1e-5)
+    # padding with invalid hypotheses changes nothing
+    pad = lambda x, v: torch.cat((x, torch.full_like(x[:, :, :10], v)), dim=2)  # noqa: E731
+    padded = Correspondences(**{**corr.__dict__, "x2d": pad(corr.x2d, 1e4), "x3d": pad(corr.x3d, 9.0), "weight": pad(corr.weight, 1.0),
+                                "valid": pad(corr.valid, False), "feat": pad(corr.feat, 0.0)})
+    est3 = head(padded)
+    assert torch.allclose(est.t, est3.t, atol=1e-5)
+    with pytest.raises(ValueError, match="num_groups"):
+        PointNetPnP(num_groups=4)(corr)
+
+
+def test_pointnet_learns_a_fixed_batch():
+    torch.manual_seed(0)
+    head = PointNetPnP(hidden=64, fc=(128, 64))
+    b = batch(8, 2.0, 0.1, seed=3)
+    opt = torch.optim.Adam(head.parameters(), lr=2e-3)
+
+    def loss_fn():
+        est = head(b["corr"])
+        return point_matching_loss(est.R, est.t, b["R_gt"], b["t_gt"], KP.float().expand(8, 8, 3)).mean()
+
+    first = loss_fn().item()
+    for _ in range(150):
+        opt.zero_grad()
+        loss = loss_fn()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.3 * first
+
+
+def test_point_matching_loss_values_and_symmetry():
+    pts = torch.tensor([[[1.0, 0, 0], [-1.0, 0, 0]]])
+    eye = torch.eye(3)[None]
+    t0 = torch.zeros(1, 3)
+    assert point_matching_loss(eye, t0 + torch.tensor([0.0, 0, 0.5]), eye, t0, pts).item() == pytest.approx(0.5)
+    flip = torch.diag(torch.tensor([-1.0, -1.0, 1.0]))[None]
+    assert point_matching_loss(flip, t0, eye, t0, pts).item() == pytest.approx(2.0)
+    sym_R = torch.stack((torch.eye(3), flip[0]))[None]
+    assert point_matching_loss(flip, t0, eye, t0, pts, sym_R, torch.zeros(1, 2, 3)).item() == pytest.approx(0.0, abs=1e-7)
+
+
+def test_heads_share_the_interface():
+    for head in (RansacEPnP(), PointNetPnP()):
+        assert isinstance(head, PnPHead)
+    assert RansacEPnP.differentiable is False and PointNetPnP.differentiable is True
+    assert not RansacEPnP().has_weights and PointNetPnP().has_weights
