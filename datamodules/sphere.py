@@ -3,16 +3,19 @@
 Protocol (DESIGN.md section 4): a 640x480 camera with f = 800 and the principal point at the
 image centre; 8 keypoints at the cube corners ``0.5 (+-1, +-1, +-1)`` m; rotation from ZXZ
 Euler angles ``phi, psi ~ U[0, 2pi]``, ``theta ~ U[0, pi]``; translation
-``U([-2, 2]^2 x [4, 8])`` m; ``M`` random grid pixels on the object each predict an offset to
-every keypoint; a ratio of the hypotheses of each keypoint is replaced by uniform random
-pixels (outliers); then Gaussian noise ``sigma`` (pixels) is added to every hypothesis.
+``U([-2, 2]^2 x [4, 8])`` m; ``M`` random integer grid pixels, uniform over the image as in Single-Stage's simulator, each predict an
+offset to every keypoint (hypothesis = pixel + offset = the keypoint's projection); a ratio of
+the hypotheses of each keypoint is replaced by uniform random pixels (outliers); then Gaussian
+noise ``sigma`` (pixels) is added to every hypothesis.
 
 DGECN's addition, as we read it: the object is a textured sphere circumscribing the cube
 (radius ``sqrt(3)/2`` m) in front of a gradient background, so the image and its depth are
 known analytically. Every hypothesis carries the colour and the camera-frame 3D point
 (back-projected rendered depth; 0 where the pixel sees the background or lies outside the
-image) of the pixel it falls on (the paper: "the 3D coordinates and RGB information of k_i"),
-as ``Correspondences.feat`` = ``(X, Y, Z, R, G, B)``.
+image) as ``Correspondences.feat`` = ``(X, Y, Z, R, G, B)``, read at the pixel the hypothesis
+points to (``feature_at="hypothesis"``, the paper's "3D coordinates and RGB information of
+k_i") or at the pixel that cast it (``feature_at="source"``). The RoI is the bounding box of the
+sphere's visible silhouette, as a detector would give it.
 
 Each sample is generated from its own seeded generator, so the splits are deterministic and
 need no memory or disk: ``SphereDataset(...)[i]`` is the same on every machine.
@@ -132,6 +135,8 @@ class SphereDataset(Dataset):
         camera: the benchmark camera.
         site_out_res: nominal zoom-in resolution for SITE; by default ``2 f r`` so that
             ``delta_z`` is about 1 for an untruncated sphere.
+        feature_at: read ``feat`` at the hypothesis (``"hypothesis"``) or at the pixel that
+            cast it (``"source"``).
     """
 
     def __init__(
@@ -144,7 +149,11 @@ class SphereDataset(Dataset):
         stream: int = 0,
         camera: SphereCamera | None = None,
         site_out_res: float | None = None,
+        feature_at: str = "hypothesis",
     ) -> None:
+        if feature_at not in ("hypothesis", "source"):
+            raise ValueError(f"feature_at must be 'hypothesis' or 'source', got {feature_at!r}")
+        self.feature_at = feature_at
         if num_samples < 0:
             raise ValueError(f"num_samples must be >= 0, got {num_samples}")
         if num_hypotheses < 4:
@@ -167,24 +176,25 @@ class SphereDataset(Dataset):
         t = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(4, 8)])
         return _euler_zxz(phi, theta, psi), t
 
-    def _object_pixels(self, rng: np.random.Generator, R: np.ndarray, t: np.ndarray) -> np.ndarray | None:
-        """``(M, 2)`` integer pixels on the visible sphere, drawn uniformly; ``None`` if none."""
+    def _silhouette_box(self, t: np.ndarray) -> np.ndarray | None:
+        """``(x1, y1, x2, y2)`` pixels: bounding box of the sphere's silhouette clipped to the
+        image (from 128 points of the tangency circle), or ``None`` if it is not in the image."""
         cam = self.cam
-        # the sphere's image lies within the projection of its bounding cube
-        corners = t + SPHERE_RADIUS * np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)])
-        uv = corners[:, :2] / corners[:, 2:] * cam.focal + cam.K[:2, 2]
-        lo = np.floor(np.maximum(uv.min(0), 0)).astype(int)
-        hi = np.ceil(np.minimum(uv.max(0), [cam.width - 1, cam.height - 1])).astype(int)
-        if (hi < lo).any():
+        d2 = t @ t
+        centre = t * (1.0 - SPHERE_RADIUS**2 / d2)
+        rho = SPHERE_RADIUS * math.sqrt(1.0 - SPHERE_RADIUS**2 / d2)
+        n = t / math.sqrt(d2)
+        a = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+        a /= np.linalg.norm(a)
+        b = np.cross(n, a)
+        ang = np.linspace(0.0, 2.0 * math.pi, 128, endpoint=False)
+        rim = centre + rho * (np.cos(ang)[:, None] * a + np.sin(ang)[:, None] * b)
+        uv = rim[:, :2] / rim[:, 2:] * cam.focal + cam.K[:2, 2]
+        lo = np.maximum(uv.min(0), -0.5)
+        hi = np.minimum(uv.max(0), [cam.width - 0.5, cam.height - 0.5])
+        if (hi - lo < 2.0).any():
             return None
-        found = np.zeros((0, 2), dtype=np.int64)
-        for _ in range(8):
-            cand = np.stack((rng.integers(lo[0], hi[0] + 1, 4 * self.M), rng.integers(lo[1], hi[1] + 1, 4 * self.M)), -1)
-            _, xyz = render_sphere(cand[:, 0], cand[:, 1], R, t, cam)
-            found = np.concatenate((found, cand[xyz[:, 2] > 0]))
-            if len(found) >= self.M:
-                return found[: self.M]
-        return found[rng.integers(0, len(found), self.M)] if len(found) else None
+        return np.concatenate((lo, hi))
 
     def __getitem__(self, i: int) -> dict:
         if not 0 <= i < self.num_samples:
@@ -193,9 +203,10 @@ class SphereDataset(Dataset):
         cam, M, G = self.cam, self.M, len(self.keypoints)
         while True:  # a pose whose sphere is visible (rarely rejected at the image corners)
             R, t = self._pose(rng)
-            pix = self._object_pixels(rng, R, t)
-            if pix is not None:
+            box = self._silhouette_box(t)
+            if box is not None:
                 break
+        pix = np.stack((rng.integers(0, cam.width, M), rng.integers(0, cam.height, M)), -1)
         sigma = rng.uniform(*self.sigma)
         ratio = rng.uniform(*self.outlier_ratio)
         kp_cam = self.keypoints @ R.T + t
@@ -204,16 +215,19 @@ class SphereDataset(Dataset):
         x2d = np.broadcast_to(kp2d[:, None], (G, M, 2)).copy()
         inlier = np.ones((G, M), dtype=bool)
         n_out = int(round(ratio * M))
-        for g in range(G):
-            idx = rng.choice(M, size=n_out, replace=False)
-            inlier[g, idx] = False
-            x2d[g, idx] = rng.uniform((0, 0), (cam.width, cam.height), size=(n_out, 2))
+        out_idx = np.argsort(rng.random((G, M)), axis=1)[:, :n_out]  # n_out distinct per keypoint
+        np.put_along_axis(inlier, out_idx, False, axis=1)
+        x2d[~inlier] = rng.uniform((0, 0), (cam.width, cam.height), size=(G * n_out, 2))
         x2d += rng.normal(0.0, 1.0, size=x2d.shape) * sigma
-        # features: what the rendered image and depth show at the (nearest) hypothesis pixel
-        uv = np.floor(x2d.reshape(-1, 2) + 0.5).astype(np.int64)
+        # features: what the rendered image and depth show at the (nearest) hypothesis pixel or
+        # at the source pixel
+        if self.feature_at == "hypothesis":
+            uv = np.floor(x2d.reshape(-1, 2) + 0.5).astype(np.int64)
+        else:
+            uv = np.broadcast_to(pix[None], (G, M, 2)).reshape(-1, 2)
         rgb, xyz = render_sphere(uv[:, 0], uv[:, 1], R, t, cam)
         feat = np.concatenate((xyz, rgb), -1).reshape(G, M, 6)
-        box_lo, box_hi = pix.min(0) - 0.5, pix.max(0) + 0.5
+        box_lo, box_hi = box[:2], box[2:]
         f32 = torch.float32
         return {
             "x2d": torch.as_tensor(x2d, dtype=f32),
@@ -222,7 +236,7 @@ class SphereDataset(Dataset):
             "valid": torch.ones(G, M, dtype=torch.bool),
             "feat": torch.as_tensor(feat, dtype=f32),
             "inlier": torch.as_tensor(inlier),
-            "pixels": torch.as_tensor(pix, dtype=torch.long),
+            "pixels": torch.as_tensor(pix, dtype=torch.long),  # (M, 2) source pixels
             "K": torch.as_tensor(cam.K, dtype=f32),
             "roi_center": torch.as_tensor((box_lo + box_hi) / 2.0, dtype=f32),
             "roi_scale": torch.tensor(float((box_hi - box_lo).max()), dtype=f32),
@@ -269,11 +283,15 @@ class SphereDataModule(LightningDataModule):
         num_keypoints: int = 8,
         image_size: Sequence[int] = (640, 480),
         focal: float = 800.0,
+        feature_at: str = "hypothesis",
         batch_size: int = 64,
         num_workers: int = 0,
         seed: int = 0,
     ) -> None:
         super().__init__()
+        if feature_at not in ("hypothesis", "source"):
+            raise ValueError(f"data.feature_at must be 'hypothesis' or 'source', got {feature_at!r}")
+        self.feature_at = feature_at
         for name, value in (("num_train", num_train), ("num_val", num_val), ("num_test", num_test)):
             if int(value) < 0:
                 raise ValueError(f"data.{name} must be >= 0, got {value}")
@@ -305,7 +323,7 @@ class SphereDataModule(LightningDataModule):
         }
 
     def _dataset(self, n: int, sigma, ratio, stream: int) -> SphereDataset:
-        return SphereDataset(n, sigma, ratio, self.M, self.seed, stream, self.camera)
+        return SphereDataset(n, sigma, ratio, self.M, self.seed, stream, self.camera, feature_at=self.feature_at)
 
     def setup(self, stage: str | None = None) -> None:
         self.train_set = self._dataset(self.num_train, *self.train_range, stream=0)

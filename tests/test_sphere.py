@@ -73,6 +73,33 @@ def test_features_are_the_rendered_image_and_depth():
     assert (feats[in_image, 2] > 0).double().mean() > 0.9
 
 
+def test_roi_is_the_visible_silhouette_box():
+    ds = SphereDataset(6, 0.0, 0.1, seed=4)
+    v, u = np.mgrid[0:480, 0:640]
+    for i in range(6):
+        s = ds[i]
+        _, xyz = render_sphere(u.ravel(), v.ravel(), s["R_gt"].double().numpy(), s["t_gt"].double().numpy(), ds.cam)
+        hit = xyz[:, 2] > 0
+        us, vs = u.ravel()[hit], v.ravel()[hit]
+        c, half = s["roi_center"].numpy(), s["roi_scale"].item() / 2
+        box = np.array([us.min() - 0.5, vs.min() - 0.5, us.max() + 0.5, vs.max() + 0.5])
+        # the square RoI contains every silhouette pixel and is tight along the longer side
+        assert (np.abs(us - c[0]) <= half + 1e-3).all() and (np.abs(vs - c[1]) <= half + 1e-3).all()
+        assert max(box[2] - box[0], box[3] - box[1]) == pytest.approx(2 * half, abs=1.5)
+
+
+def test_features_at_the_source_pixel():
+    ds = SphereDataset(2, 3.0, 0.2, seed=6, feature_at="source")
+    s = ds[1]
+    pix = s["pixels"].numpy()
+    rgb, xyz = render_sphere(pix[:, 0], pix[:, 1], s["R_gt"].double().numpy(), s["t_gt"].double().numpy(), ds.cam)
+    expect = np.concatenate((xyz, rgb), 1)
+    for g in range(8):
+        np.testing.assert_allclose(s["feat"][g].numpy(), expect, atol=1e-5)
+    with pytest.raises(ValueError, match="feature_at"):
+        SphereDataset(2, 0.0, 0.0, feature_at="centre")
+
+
 def test_render_sphere_full_image_silhouette_area():
     cam = SphereCamera()
     t = np.array([0.0, 0.0, 5.0])
@@ -124,10 +151,9 @@ def test_datamodule_conditions_and_batches():
     assert isinstance(corr, Correspondences)
     assert corr.x2d.shape == (4, 8, 200, 2) and corr.feat.shape == (4, 8, 200, 6)
     assert batch["R_gt"].shape == (4, 3, 3) and corr.K.shape == (4, 3, 3)
-    # the RoI covers the object pixels
-    pix = batch["pixels"].float()
-    half = corr.roi_scale[:, None] / 2 + 1e-3
-    assert ((pix - corr.roi_center[:, None]).abs() <= half[..., None]).all()
+    # source pixels are integer pixels anywhere in the image (Single-Stage's simulator)
+    pix = batch["pixels"]
+    assert pix.shape == (4, 200, 2) and (pix >= 0).all() and (pix[..., 0] < 640).all() and (pix[..., 1] < 480).all()
     # the SITE nominal resolution makes delta_z ~ 1 for the sphere
     from dgecn.geometry import site_encode
 

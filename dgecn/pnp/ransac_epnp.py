@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 import torch
@@ -9,28 +11,53 @@ import torch
 from ..extractors.base import Correspondences
 from .base import PnPHead, PoseEstimate
 
-__all__ = ["RansacEPnP", "solve_ransac_epnp"]
+__all__ = ["RansacEPnP", "RansacParams", "solve_ransac_epnp"]
+
+
+@dataclass(frozen=True)
+class RansacParams:
+    """Parameters of ``solve_ransac_epnp`` (see ``conf/pnp/ransac_epnp.yaml`` for the choice).
+
+    Attributes:
+        reprojection_error: RANSAC inlier threshold, pixels.
+        iterations: RANSAC iteration cap (OpenCV stops earlier once ``confidence`` is reached).
+        confidence: RANSAC confidence in (0, 1).
+        refine: LM refinement on the inliers.
+        adaptive_k: re-select inliers at ``adaptive_k`` x the estimated inlier noise and refine
+            again (0 = off).
+        min_threshold: floor of the adaptive threshold, pixels.
+        min_inliers: fewer inliers than this is a failure.
+    """
+
+    reprojection_error: float = 40.0
+    iterations: int = 500
+    confidence: float = 0.999
+    refine: bool = True
+    adaptive_k: float = 3.0
+    min_threshold: float = 2.0
+    min_inliers: int = 6
+
+    def __post_init__(self) -> None:
+        if self.reprojection_error <= 0:
+            raise ValueError(f"pnp.reprojection_error must be > 0 pixels, got {self.reprojection_error}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"pnp.confidence must be in (0, 1), got {self.confidence}")
+        if self.iterations < 1:
+            raise ValueError(f"pnp.iterations must be >= 1, got {self.iterations}")
+        if self.min_inliers < 4:
+            raise ValueError(f"pnp.min_inliers must be >= 4, got {self.min_inliers}")
 
 
 def solve_ransac_epnp(
-    x3d: np.ndarray,
-    x2d: np.ndarray,
-    K: np.ndarray,
-    reprojection_error: float = 40.0,
-    iterations: int = 500,
-    confidence: float = 0.999,
-    refine: bool = True,
-    adaptive_k: float = 3.0,
-    min_threshold: float = 2.0,
-    min_inliers: int = 6,
+    x3d: np.ndarray, x2d: np.ndarray, K: np.ndarray, params: RansacParams = RansacParams()
 ) -> tuple[np.ndarray, np.ndarray, bool]:
     """Pose of one instance from its correspondences.
 
-    1. ``cv2.solvePnPRansac`` (EPnP minimal solver) with ``reprojection_error`` pixels.
+    1. ``cv2.solvePnPRansac`` (EPnP minimal solver) with ``params.reprojection_error`` pixels.
     2. LM refinement (``cv2.solvePnPRefineLM``) on the RANSAC inliers.
     3. With ``adaptive_k > 0``: the inlier noise level is estimated from the median residual of
        those inliers (a 2D Gaussian residual's norm has median ``1.1774 sigma``), the inliers
-       are re-selected with ``max(min_threshold, adaptive_k * sigma)`` (never above the RANSAC
+       are re-selected with ``max(min_threshold, params.adaptive_k * sigma)`` (never above the RANSAC
        threshold) and LM runs again. At low noise this drops outliers that happened to fall
        inside the wide RANSAC threshold; at high noise it keeps the inliers.
 
@@ -41,6 +68,7 @@ def solve_ransac_epnp(
         ``R (3, 3)``, ``t (3,)`` metres and whether the solve succeeded (a failure is never an
         exception: too few points, no consensus, or a non-finite/behind-camera pose).
     """
+    reprojection_error, min_inliers, min_threshold = params.reprojection_error, params.min_inliers, params.min_threshold
     eye, zero = np.eye(3), np.zeros(3)
     if x3d.shape[0] < max(min_inliers, 5):
         return eye, zero, False
@@ -50,9 +78,9 @@ def solve_ransac_epnp(
     try:
         ok, rvec, tvec, inliers = cv2.solvePnPRansac(
             x3d, x2d, K, None,
-            iterationsCount=int(iterations),
+            iterationsCount=int(params.iterations),
             reprojectionError=float(reprojection_error),
-            confidence=float(confidence),
+            confidence=float(params.confidence),
             flags=cv2.SOLVEPNP_EPNP,
         )
     except cv2.error:
@@ -61,13 +89,13 @@ def solve_ransac_epnp(
         return eye, zero, False
     idx = inliers[:, 0]
     try:
-        if refine:
+        if params.refine:
             rvec, tvec = cv2.solvePnPRefineLM(x3d[idx], x2d[idx], K, None, rvec, tvec)
-            if adaptive_k > 0:
+            if params.adaptive_k > 0:
                 proj, _ = cv2.projectPoints(x3d, rvec, tvec, K, None)
                 res = np.linalg.norm(proj[:, 0] - x2d, axis=1)
                 sigma = float(np.median(res[idx])) / 1.1774
-                thr = min(float(reprojection_error), max(min_threshold, adaptive_k * sigma))
+                thr = min(float(reprojection_error), max(min_threshold, params.adaptive_k * sigma))
                 idx2 = np.nonzero(res < thr)[0]
                 if len(idx2) >= min_inliers:
                     rvec, tvec = cv2.solvePnPRefineLM(x3d[idx2], x2d[idx2], K, None, rvec, tvec)
@@ -83,40 +111,15 @@ def solve_ransac_epnp(
 class RansacEPnP(PnPHead):
     """The paper's "RANSAC-based PnP" row: not differentiable, no weights.
 
-    Hypotheses with ``valid=False`` or ``weight <= min_weight`` are left out. Parameters (see
-    ``conf/pnp/ransac_epnp.yaml`` for why these values): RANSAC threshold in pixels, iteration
-    cap, confidence, LM refinement and the adaptive re-selection factor.
+    Hypotheses with ``valid=False`` or ``weight <= min_weight`` are left out; ``params`` are the
+    fields of ``RansacParams`` (see ``conf/pnp/ransac_epnp.yaml`` for why these values).
     """
 
     differentiable = False
 
-    def __init__(
-        self,
-        reprojection_error: float = 40.0,
-        iterations: int = 500,
-        confidence: float = 0.999,
-        refine: bool = True,
-        adaptive_k: float = 3.0,
-        min_threshold: float = 2.0,
-        min_inliers: int = 6,
-        min_weight: float = 0.0,
-    ) -> None:
+    def __init__(self, min_weight: float = 0.0, **params) -> None:
         super().__init__()
-        if reprojection_error <= 0:
-            raise ValueError(f"pnp.reprojection_error must be > 0 pixels, got {reprojection_error}")
-        if not 0 < confidence < 1:
-            raise ValueError(f"pnp.confidence must be in (0, 1), got {confidence}")
-        if iterations < 1:
-            raise ValueError(f"pnp.iterations must be >= 1, got {iterations}")
-        self.kw = dict(
-            reprojection_error=reprojection_error,
-            iterations=iterations,
-            confidence=confidence,
-            refine=refine,
-            adaptive_k=adaptive_k,
-            min_threshold=min_threshold,
-            min_inliers=min_inliers,
-        )
+        self.params = RansacParams(**params)
         self.min_weight = min_weight
 
     @torch.no_grad()
@@ -129,7 +132,7 @@ class RansacEPnP(PnPHead):
         Rs, ts, oks = np.zeros((N, 3, 3)), np.zeros((N, 3)), np.zeros(N, dtype=bool)
         for i in range(N):
             m = keep[i]
-            Rs[i], ts[i], oks[i] = solve_ransac_epnp(x3d[i][m], x2d[i][m], K[i], **self.kw)
+            Rs[i], ts[i], oks[i] = solve_ransac_epnp(x3d[i][m], x2d[i][m], K[i], self.params)
         dev, dt = corr.x2d.device, corr.x2d.dtype
         return PoseEstimate(
             R=torch.as_tensor(Rs, dtype=dt, device=dev),
