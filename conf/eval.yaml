@@ -5,7 +5,7 @@ defaults:
   - pnp: ransac_epnp
   - model: pnp_stage
   - trainer: default
-  - logger: csv
+  - logger: tensorboard
   - callbacks: eval
   - paths: default
   - hydra: default

@@ -94,3 +94,19 @@ def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):
     choices = [json.loads(f.read_text())["choices"]["pnp"] for f in files]
     assert choices == ["ransac_epnp", "pointnet"]
     assert json.loads(files[0].read_text())["per_condition"][0]["add_recall_0.1d"] == 100.0
+
+
+@pytest.mark.parametrize("debug", ["overfit", "limit"])
+def test_debug_configs_compose_and_run(tmp_path, debug):
+    cfg = cfg_for("train", tmp_path, ["pnp=pointnet", f"debug={debug}", "trainer.max_epochs=2", "data.test_sigmas=[0]", "pnp.hidden=16"])
+    assert cfg.trainer.max_epochs == 2
+    train(cfg)
+    (row,) = read_metrics(tmp_path)["per_condition"]
+    assert row["n"] == 8 and row["add_mean"] > 0
+
+
+def test_bad_data_option_names_the_field(tmp_path):
+    from hydra.errors import InstantiationException
+
+    with pytest.raises(InstantiationException, match=r"data\.test_outlier_ratio"):
+        train(cfg_for("train", tmp_path, ["pnp=ransac_epnp", "data.test_outlier_ratio=2.0"]))
