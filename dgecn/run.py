@@ -81,9 +81,15 @@ def train(cfg: DictConfig) -> dict:
         trainer.test(model, datamodule=datamodule, ckpt_path=ckpt_for_test, weights_only=False)
         test_summary = model.test_summary
     metrics = {"fit": fit_metrics, "best_ckpt": ckpt_for_test, **test_summary}
-    path = write_metrics(cfg, metrics)
-    print(f"run directory: {path.parent}")
+    _finish(cfg, trainer, metrics)
     return metrics
+
+
+def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict) -> None:
+    """Write ``metrics.json`` and print the run directory, once (rank 0 under DDP)."""
+    if trainer.is_global_zero:
+        path = write_metrics(cfg, metrics)
+        print(f"run directory: {path.parent}")
 
 
 def evaluate(cfg: DictConfig) -> dict:
@@ -99,6 +105,5 @@ def evaluate(cfg: DictConfig) -> dict:
         raise FileNotFoundError(f"ckpt_path={ckpt}: no such checkpoint file")
     trainer.test(model, datamodule=datamodule, ckpt_path=ckpt, weights_only=False)
     metrics = {"ckpt_path": ckpt, **model.test_summary}
-    path = write_metrics(cfg, metrics)
-    print(f"run directory: {path.parent}")
+    _finish(cfg, trainer, metrics)
     return metrics

@@ -110,3 +110,15 @@ def test_bad_data_option_names_the_field(tmp_path):
 
     with pytest.raises(InstantiationException, match=r"data\.test_outlier_ratio"):
         train(cfg_for("train", tmp_path, ["pnp=ransac_epnp", "data.test_outlier_ratio=2.0"]))
+
+
+def test_ddp_on_two_cpu_processes_syncs_the_test_metrics(tmp_path):
+    p = run_cli(
+        "train.py", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.sync_batchnorm=false",
+        "debug=limit", "trainer.max_epochs=1", *[o for o in TINY if not o.startswith("trainer=")],
+        "data.test_sigmas=[0]", "pnp.hidden=16", f"hydra.run.dir={tmp_path}",
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert p.stdout.count("run directory:") == 1  # written once, by rank 0
+    (row,) = read_metrics(tmp_path)["per_condition"]
+    assert row["n"] == 8  # both ranks' halves of the 8 test samples, gathered
