@@ -190,3 +190,15 @@ def test_pose_metrics_sync_across_two_processes(tmp_path, K64):
         assert got["mean"]["n"] == n
         assert got["per_object"] == expect["per_object"]
         assert got["add_mean"] == pytest.approx(expect["add_mean"])
+
+
+def test_proj_sym_chunking_gives_the_same_result(K64):
+    R_pred, R_gt = random_rotations(5, 11), random_rotations(5, 12)
+    t = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(5, 3)
+    pts = torch.rand(50, 3, dtype=torch.float64) * 0.1
+    sym_R, sym_t = symmetry_transforms(continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 0]}], max_continuous_step=0.2)
+    full = proj_sym(R_pred, t, R_gt, t, K64.expand(5, 3, 3), pts, sym_R, sym_t)
+    tiny = proj_sym(R_pred, t, R_gt, t, K64.expand(5, 3, 3), pts, sym_R, sym_t, max_elements=10)
+    assert torch.allclose(full, tiny)
+    plain = proj(R_pred, t, R_gt, t, K64.expand(5, 3, 3), pts)
+    assert (full <= plain + 1e-12).all()

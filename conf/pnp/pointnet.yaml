@@ -4,3 +4,4 @@ num_groups: ${data.num_keypoints}
 hidden: 128
 num_layers: 3
 fc: [512, 256]
+norm: true                # LayerNorm after each hidden layer (Single-Stage has none; false = theirs)

@@ -98,8 +98,12 @@ def proj_sym(
     points: torch.Tensor,
     sym_R: torch.Tensor,
     sym_t: torch.Tensor,
+    max_elements: int = 1 << 24,
 ) -> torch.Tensor:
     """Symmetric REP: minimum of ``proj`` over the GT poses made equivalent by the symmetries.
+
+    Computed in chunks of instances so that at most about ``max_elements`` projected points
+    are held at once (continuous symmetries give hundreds of GT poses).
 
     Args:
         R_pred, t_pred, R_gt, t_gt, K: as in ``proj``, with leading dims ``(B,)``.
@@ -109,18 +113,23 @@ def proj_sym(
     Returns:
         ``(B,)`` pixels.
     """
-    R_gt_s = R_gt[:, None] @ sym_R[None]  # (B, S, 3, 3)
-    t_gt_s = (R_gt[:, None] @ sym_t[None, ..., None])[..., 0] + t_gt[:, None]
-    S = sym_R.shape[0]
-    e = proj(
-        R_pred[:, None].expand(-1, S, -1, -1),
-        t_pred[:, None].expand(-1, S, -1),
-        R_gt_s,
-        t_gt_s,
-        K[:, None].expand(-1, S, -1, -1),
-        points,
-    )
-    return e.min(dim=-1).values
+    S, N = sym_R.shape[0], points.shape[0]
+    chunk = max(1, max_elements // max(1, S * N))
+    out = []
+    for s in range(0, R_gt.shape[0], chunk):
+        sl = slice(s, s + chunk)
+        R_gt_s = R_gt[sl, None] @ sym_R[None]  # (b, S, 3, 3)
+        t_gt_s = (R_gt[sl, None] @ sym_t[None, ..., None])[..., 0] + t_gt[sl, None]
+        e = proj(
+            R_pred[sl, None].expand(-1, S, -1, -1),
+            t_pred[sl, None].expand(-1, S, -1),
+            R_gt_s,
+            t_gt_s,
+            K[sl, None].expand(-1, S, -1, -1),
+            points,
+        )
+        out.append(e.min(dim=-1).values)
+    return torch.cat(out) if out else R_gt.new_zeros(0)
 
 
 def auc_vocap(errors: torch.Tensor, max_threshold: float = 0.1) -> float:
