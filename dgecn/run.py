@@ -78,7 +78,7 @@ def train(cfg: DictConfig) -> dict:
     if cfg.get("test", True):
         if ckpt_for_test:
             log.info("testing the best checkpoint %s", ckpt_for_test)
-        trainer.test(model, datamodule=datamodule, ckpt_path=ckpt_for_test, weights_only=False)
+        trainer.test(model, datamodule=datamodule, ckpt_path=ckpt_for_test)
         test_summary = model.test_summary
     metrics = {"fit": fit_metrics, "best_ckpt": ckpt_for_test, **test_summary}
     _finish(cfg, trainer, metrics)
@@ -103,7 +103,7 @@ def evaluate(cfg: DictConfig) -> dict:
         )
     if ckpt is not None and not Path(ckpt).is_file():
         raise FileNotFoundError(f"ckpt_path={ckpt}: no such checkpoint file")
-    trainer.test(model, datamodule=datamodule, ckpt_path=ckpt, weights_only=False)
+    trainer.test(model, datamodule=datamodule, ckpt_path=ckpt)
     metrics = {"ckpt_path": ckpt, **model.test_summary}
     _finish(cfg, trainer, metrics)
     return metrics

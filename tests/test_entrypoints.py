@@ -122,3 +122,17 @@ def test_ddp_on_two_cpu_processes_syncs_the_test_metrics(tmp_path):
     assert p.stdout.count("run directory:") == 1  # written once, by rank 0
     (row,) = read_metrics(tmp_path)["per_condition"]
     assert row["n"] == 8  # both ranks' halves of the 8 test samples, gathered
+
+
+def test_resume_training_from_a_checkpoint(tmp_path):
+    import torch
+
+    common = ["pnp=pointnet", "pnp.hidden=16", "callbacks.rich_progress_bar=null", "test=false"]
+    first = tmp_path / "first"
+    train(cfg_for("train", first, [*common, "trainer.max_epochs=1"]))
+    last = first / "checkpoints" / "last.ckpt"
+    step1 = torch.load(last, weights_only=True)["global_step"]
+    second = tmp_path / "second"
+    train(cfg_for("train", second, [*common, "trainer.max_epochs=2", f"ckpt_path={last}"]))
+    ck = torch.load(second / "checkpoints" / "last.ckpt", weights_only=True)  # plain data
+    assert ck["epoch"] == 1 and ck["global_step"] == 2 * step1  # continued, not restarted

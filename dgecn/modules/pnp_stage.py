@@ -47,7 +47,8 @@ class PnPStage(LightningModule):
         symmetric_loss: bool = True,
     ) -> None:
         super().__init__()
-        self.save_hyperparameters(ignore=["head", "objects"], logger=False)
+        # the optimizer/scheduler partials stay out of the checkpoint so it loads with weights_only
+        self.save_hyperparameters(ignore=["head", "objects", "optimizer", "scheduler"], logger=False)
         self.head = head
         self.objects = dict(objects)
         self.table = ObjectTable(self.objects, loss_num_points)
