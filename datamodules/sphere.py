@@ -40,6 +40,7 @@ __all__ = [
     "SphereDataModule",
     "collate_correspondence_samples",
     "render_sphere",
+    "render_sphere_image",
     "cube_keypoints",
 ]
 
@@ -322,6 +323,10 @@ class SphereDataModule(LightningDataModule):
             )
         }
 
+    def render_image(self, R: torch.Tensor, t: torch.Tensor) -> np.ndarray:
+        """``(H, W, 3)`` float image of the object at pose ``R (3,3)``, ``t (3,)`` (for visualisation)."""
+        return render_sphere_image(R.detach().double().cpu().numpy(), t.detach().double().cpu().numpy(), self.camera)[0]
+
     def _dataset(self, n: int, sigma, ratio, stream: int) -> SphereDataset:
         return SphereDataset(n, sigma, ratio, self.M, self.seed, stream, self.camera, feature_at=self.feature_at)
 
@@ -350,3 +355,10 @@ class SphereDataModule(LightningDataModule):
 
     def test_dataloader(self) -> list[DataLoader]:
         return [self._loader(ds, shuffle=False) for ds in self.test_sets]
+
+
+def render_sphere_image(R: np.ndarray, t: np.ndarray, cam: SphereCamera) -> tuple[np.ndarray, np.ndarray]:
+    """The benchmark image (paper Fig. 4): ``rgb (H, W, 3)`` in [0, 1] and ``depth (H, W)`` metres."""
+    v, u = np.mgrid[0 : cam.height, 0 : cam.width]
+    rgb, xyz = render_sphere(u.ravel(), v.ravel(), R, t, cam)
+    return rgb.reshape(cam.height, cam.width, 3), xyz[:, 2].reshape(cam.height, cam.width)

@@ -22,3 +22,39 @@ def test_finite_check_refuses_a_checkpoint_with_nan_weights():
         module.weight[0, 0] = float("inf")
     with pytest.raises(FloatingPointError, match="parameter weight is non-finite"):
         cb.on_save_checkpoint(None, module, {})
+
+
+def test_pose_overlay_draws_gt_and_prediction_where_they_project():
+    import numpy as np
+
+    from callbacks.pose_images import GT_COLOUR, PRED_COLOUR, draw_pose_overlay
+
+    img = np.zeros((100, 120, 3), dtype=np.float32)
+    kp_gt = np.array([[10.0, 20.0], [60.0, 50.0]])
+    kp_pred = np.array([[100.0, 80.0], [30.0, 70.0]])
+    x2d = np.full((2, 3, 2), 90.0)
+    out = draw_pose_overlay(img, x2d, kp_gt, kp_pred)
+    assert out.dtype == np.uint8 and out.shape == (100, 120, 3)
+    assert tuple(out[20, 10]) == GT_COLOUR and tuple(out[50, 60]) == GT_COLOUR
+    assert tuple(out[80, 100]) == PRED_COLOUR
+    assert out[90, 90].any()  # a hypothesis
+    assert not img.any()  # the input is not modified
+
+
+def test_training_logs_pose_images_to_tensorboard(tmp_path):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from .test_entrypoints import cfg_for
+
+    from dgecn.run import train
+
+    cfg = cfg_for("train", tmp_path, ["pnp=pointnet", "pnp.hidden=16", "logger=tensorboard", "trainer.max_epochs=1",
+                                      "trainer.log_every_n_steps=1", "callbacks.rich_progress_bar=null", "test=false"])
+    train(cfg)
+    ea = EventAccumulator(str(tmp_path / "tensorboard"), size_guidance={"images": 0})
+    ea.Reload()
+    tags = ea.Tags()["images"]
+    assert {"val/pose/0", "val/pose/3"} <= set(tags)
+    im = ea.Images("val/pose/0")[0]
+    assert (im.width, im.height) == (640, 480)
+    assert {"train/loss", "train/loss_pose", "val/add_mean", "lr-AdamW"} <= set(ea.Tags()["scalars"])

@@ -16,3 +16,7 @@ rich_model_summary:
   max_depth: 2
 finite_check:
   _target_: callbacks.FiniteCheck
+pose_images:
+  _target_: callbacks.PoseImageLogger
+  every_n_epochs: 1
+  num_images: 4
