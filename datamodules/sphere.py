@@ -212,7 +212,7 @@ class SphereDataset(Dataset):
         ratio = rng.uniform(*self.outlier_ratio)
         kp_cam = self.keypoints @ R.T + t
         kp2d = kp_cam[:, :2] / kp_cam[:, 2:] * cam.focal + cam.K[:2, 2]  # (G, 2)
-        # every object pixel predicts every keypoint: hypothesis = pixel + (kp - pixel) offset
+        # every source pixel predicts every keypoint: hypothesis = pixel + (kp - pixel) offset = kp
         x2d = np.broadcast_to(kp2d[:, None], (G, M, 2)).copy()
         inlier = np.ones((G, M), dtype=bool)
         n_out = int(round(ratio * M))
