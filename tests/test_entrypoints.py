@@ -136,3 +136,11 @@ def test_resume_training_from_a_checkpoint(tmp_path):
     train(cfg_for("train", second, [*common, "trainer.max_epochs=2", f"ckpt_path={last}"]))
     ck = torch.load(second / "checkpoints" / "last.ckpt", weights_only=True)  # plain data
     assert ck["epoch"] == 1 and ck["global_step"] == 2 * step1  # continued, not restarted
+
+
+@pytest.mark.parametrize("experiment", sorted(p.stem for p in (ROOT / "conf" / "experiment").glob("*.yaml")))
+def test_every_experiment_composes(experiment):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"experiment={experiment}", "paths.output_dir=unused"])
+    assert cfg.task_name == experiment
+    assert cfg.data._target_ and cfg.pnp._target_ and cfg.trainer.max_epochs >= 1
