@@ -73,6 +73,11 @@ def test_pointnet_shapes_valid_rotation_and_order_invariance():
                                 "valid": pad(corr.valid, False), "feat": pad(corr.feat, 0.0)})
     est3 = head(padded)
     assert torch.allclose(est.t, est3.t, atol=1e-5)
+    # a keypoint group with no valid hypothesis still gives a finite pose
+    empty = Correspondences(**{**corr.__dict__, "valid": corr.valid.clone()})
+    empty.valid[:, 3] = False
+    est4 = head(empty)
+    assert torch.isfinite(est4.R).all() and torch.isfinite(est4.t).all()
     with pytest.raises(ValueError, match="num_groups"):
         PointNetPnP(num_groups=4)(corr)
 

@@ -68,10 +68,10 @@ class PointNetPnP(PnPHead):
         if corr.num_groups != self.num_groups:
             raise ValueError(f"PointNetPnP was built for pnp.num_groups={self.num_groups} groups, got {corr.num_groups}")
         x = torch.cat((corr.normalized_x2d(), corr.x3d, corr.weight[..., None]), dim=-1)  # (N,G,M,6)
-        f = self.point_mlp(x)
-        valid = corr.valid[..., None]
-        f = f.masked_fill(~valid, float("-inf")).amax(dim=2)  # (N,G,H)
-        f = torch.where(torch.isfinite(f), f, torch.zeros_like(f))  # groups with no valid hypothesis
+        f = self.point_mlp(x)  # >= 0 (ends in a ReLU), so zeroing invalid hypotheses leaves the max
+        if not bool(corr.valid.all()):  # of the valid ones unchanged, and an empty group pools to 0
+            f = f.masked_fill(~corr.valid[..., None], 0.0)
+        f = f.amax(dim=2)  # (N,G,H)
         h = self.fc(f.flatten(1))
         R, t = decode_allo6d_site(self.rot(h), self.trans(h), corr)
         return PoseEstimate(R=R, t=t, valid=torch.ones(R.shape[0], dtype=torch.bool, device=R.device))
