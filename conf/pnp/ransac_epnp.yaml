@@ -7,7 +7,8 @@
 # median residual, at least 2 px) removes the outliers the wide threshold admitted at low noise.
 # Measured on 200 sphere samples (seed 5), mean ADD in m at sigma=15 / 30 % outliers:
 # 20 px: 0.086, 40 px: 0.028, 40 px without re-selection: 0.055; at sigma=0 all are < 1e-5
-# with re-selection and 0.003 without.
+# with re-selection and 0.003 without. OpenCV's defaults give 0.077 at sigma=6 (these
+# settings: 0.0096) and 0.26 at sigma=15 (these settings: 0.025).
 _target_: dgecn.pnp.RansacEPnP
 reprojection_error: 40.0  # px, RANSAC inlier threshold
 iterations: 500           # cap; OpenCV stops earlier once `confidence` is reached
