@@ -109,7 +109,7 @@ class PoseImageLogger(Callback):
             kp3d = (obj.keypoints if obj.keypoints is not None else obj.points).to(corr.K)
             kp_gt = project(transform(kp3d, batch["R_gt"][i], batch["t_gt"][i]), corr.K[i])
             kp_pred = project(transform(kp3d, est.R[i].to(kp3d), est.t[i].to(kp3d)), corr.K[i]) if est.valid[i] else None
-            inlier = batch["inlier"][i].cpu().numpy() if "inlier" in batch else None
+            inlier = corr.inlier[i].cpu().numpy() if corr.inlier is not None else None
             img = draw_pose_overlay(
                 self._background(trainer, batch, i),
                 corr.x2d[i].cpu().numpy(),

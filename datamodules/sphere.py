@@ -251,7 +251,7 @@ class SphereDataset(Dataset):
         }
 
 
-_CORR_KEYS = ("x2d", "x3d", "weight", "valid", "K", "roi_center", "roi_scale", "obj_id", "feat")
+_CORR_KEYS = ("x2d", "x3d", "weight", "valid", "K", "roi_center", "roi_scale", "obj_id", "feat", "inlier")
 
 
 def collate_correspondence_samples(samples: list[dict]) -> dict:

@@ -32,6 +32,8 @@ class Correspondences:
         maps: ``(N, C, h, w)`` dense form for patch-reading heads, or ``None``.
         mask: ``(N, h, w)`` validity of ``maps``, or ``None``.
         site_out_res: nominal zoom-in resolution (pixels) for SITE translation decoding.
+        inlier: ``(N, G, M)`` bool ground-truth inlier mask, or ``None``; only synthetic
+            benchmarks know it (for ``pnp=oracle``), no real head may read it.
     """
 
     x2d: torch.Tensor
@@ -46,6 +48,7 @@ class Correspondences:
     maps: torch.Tensor | None = None
     mask: torch.Tensor | None = None
     site_out_res: float = 64.0
+    inlier: torch.Tensor | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -82,6 +85,8 @@ class Correspondences:
                 raise ValueError(f"Correspondences.{name} must have shape {shape}, got {got}")
         if self.feat is not None and tuple(self.feat.shape[:3]) != (N, G, M):
             raise ValueError(f"Correspondences.feat must be (N, G, M, F) = ({N}, {G}, {M}, F), got {tuple(self.feat.shape)}")
+        if self.inlier is not None and tuple(self.inlier.shape) != (N, G, M):
+            raise ValueError(f"Correspondences.inlier must have shape {(N, G, M)}, got {tuple(self.inlier.shape)}")
         if self.maps is not None and self.maps.shape[0] != N:
             raise ValueError(f"Correspondences.maps must have N = {N} rows, got {tuple(self.maps.shape)}")
 
