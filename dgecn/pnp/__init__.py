@@ -1,7 +1,25 @@
 """PnP heads: one interface (``PnPHead.forward(corr) -> PoseEstimate``), one module per head."""
 
 from .base import PnPHead, PoseEstimate, decode_allo6d_site
+from .bpnp import BPnP, bpnp_solve
+from .dgpnp import DGPnP
+from .oracle import OraclePnP
+from .patch import PatchPnP, splat_hypotheses
 from .pointnet import PointNetPnP
 from .ransac_epnp import RansacEPnP, RansacParams, solve_ransac_epnp
 
-__all__ = ["PnPHead", "PointNetPnP", "PoseEstimate", "RansacEPnP", "RansacParams", "decode_allo6d_site", "solve_ransac_epnp"]
+__all__ = [
+    "BPnP",
+    "DGPnP",
+    "OraclePnP",
+    "PatchPnP",
+    "PnPHead",
+    "PointNetPnP",
+    "PoseEstimate",
+    "RansacEPnP",
+    "RansacParams",
+    "bpnp_solve",
+    "decode_allo6d_site",
+    "solve_ransac_epnp",
+    "splat_hypotheses",
+]
