@@ -2,6 +2,7 @@
 _target_: dgecn.modules.PnPStage
 loss_num_points: 500
 symmetric_loss: true
+reproj_weight: 0.0          # + this x keypoint reprojection loss (px); logged as train/loss_reproj
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true

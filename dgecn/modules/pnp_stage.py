@@ -10,6 +10,7 @@ from lightning import LightningModule
 from torch import nn
 
 from ..extractors.base import Correspondences
+from ..geometry import project, transform
 from ..losses import point_matching_loss
 from ..metrics import PoseMetrics
 from ..objects import ObjectModel, ObjectTable
@@ -35,6 +36,9 @@ class PnPStage(LightningModule):
         scheduler: partial LR scheduler, called with the optimizer, or ``None``.
         loss_num_points: at most this many model points per object in L_p.
         symmetric_loss: minimise L_p over the objects' symmetries.
+        reproj_weight: weight of the reprojection loss (mean pixel distance of the loss points
+            projected with the estimated and the GT pose, BPnP's keypoint loss) added to L_p;
+            it is logged as ``train/loss_reproj`` whatever its weight.
     """
 
     def __init__(
@@ -45,6 +49,7 @@ class PnPStage(LightningModule):
         scheduler: Callable[..., Any] | None = None,
         loss_num_points: int = 500,
         symmetric_loss: bool = True,
+        reproj_weight: float = 0.0,
     ) -> None:
         super().__init__()
         # the optimizer/scheduler partials stay out of the checkpoint so it loads with weights_only
@@ -54,6 +59,9 @@ class PnPStage(LightningModule):
         self.table = ObjectTable(self.objects, loss_num_points)
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
         self.symmetric_loss = symmetric_loss
+        if reproj_weight < 0:
+            raise ValueError(f"model.reproj_weight must be >= 0, got {reproj_weight}")
+        self.reproj_weight = reproj_weight
         self.val_metrics = PoseMetrics(self.objects)
         self.test_metrics = nn.ModuleList()
         self.test_conditions: list[dict] = []
@@ -72,12 +80,22 @@ class PnPStage(LightningModule):
         )
         return per_inst.mean()
 
+    def reprojection_loss(self, est: PoseEstimate, batch: dict) -> torch.Tensor:
+        """Mean pixel distance of the loss points under the estimated and the GT pose."""
+        corr = batch["corr"]
+        pts = self.table.points[self.table.index(corr.obj_id)]
+        uv = project(transform(pts, est.R, est.t), corr.K)
+        uv_gt = project(transform(pts, batch["R_gt"], batch["t_gt"]), corr.K)
+        return (uv - uv_gt).norm(dim=-1).mean(-1).mean()
+
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor:
         est = self(batch["corr"])
         loss_pose = self.pose_loss(est, batch)
-        loss = loss_pose
+        loss_reproj = self.reprojection_loss(est, batch)
+        loss = loss_pose + self.reproj_weight * loss_reproj if self.reproj_weight > 0 else loss_pose
         bs = batch["corr"].num_instances
         self.log("train/loss_pose", loss_pose, prog_bar=False, batch_size=bs)
+        self.log("train/loss_reproj", loss_reproj.detach(), prog_bar=False, batch_size=bs)
         self.log("train/loss", loss, prog_bar=True, batch_size=bs)
         return loss
 
