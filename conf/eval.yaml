@@ -9,6 +9,7 @@ defaults:
   - callbacks: eval
   - paths: default
   - hydra: default
+  - profile: null
   - experiment: null
   - debug: null
 

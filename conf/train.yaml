@@ -9,6 +9,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
+  - profile: null
   - experiment: null
   - debug: null
 

@@ -96,6 +96,23 @@ def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):
     assert json.loads(files[0].read_text())["per_condition"][0]["add_recall_0.1d"] == 100.0
 
 
+def test_fig5_sweep_writes_the_table_and_plot(tmp_path):
+    p = run_cli(
+        "train.py", "-m", "experiment=fig5_sphere", "pnp=oracle,ransac_epnp,dgpnp", "debug=fdr", *TINY,
+        f"hydra.sweep.dir={tmp_path}",
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert len(list(tmp_path.glob("*/metrics.json"))) == 3
+    rows = (tmp_path / "fig5.csv").read_text().splitlines()
+    assert rows[0] == "head,outlier_ratio,sigma,add_mean,add_recall_0.1d,rep_recall_5px,n"
+    heads = [r.split(",")[0] for r in rows[1:]]
+    assert heads == ["oracle", "oracle", "ransac_epnp", "ransac_epnp", "dgpnp", "dgpnp"]  # 2 sigmas each
+    oracle_sigma0 = rows[1].split(",")
+    assert oracle_sigma0[2] == "0.0" and float(oracle_sigma0[3]) < 1e-4
+    assert (tmp_path / "fig5.png").stat().st_size > 1000
+    assert "mean ADD error (mm)" in p.stdout
+
+
 @pytest.mark.parametrize("debug", ["overfit", "limit"])
 def test_debug_configs_compose_and_run(tmp_path, debug):
     cfg = cfg_for("train", tmp_path, ["pnp=pointnet", f"debug={debug}", "trainer.max_epochs=2", "data.test_sigmas=[0]", "pnp.hidden=16"])

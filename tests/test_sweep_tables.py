@@ -1,0 +1,56 @@
+import csv
+import json
+
+import pytest
+
+from callbacks.sweep_tables import SweepTableWriter, collect_runs, fig5_rows, write_tables
+
+
+def fake_job(root, num, head, add_by_sigma, ratio=0.3):
+    d = root / str(num)
+    d.mkdir(parents=True)
+    rows = [
+        {"sigma": s, "outlier_ratio": ratio, "add_mean": a, "add_recall_0.1d": 50.0, "rep_recall_5px": 40.0, "n": 10, "n_invalid": 0}
+        for s, a in add_by_sigma.items()
+    ]
+    (d / "metrics.json").write_text(json.dumps({"task_name": "fig5_sphere", "choices": {"pnp": head}, "per_condition": rows}))
+
+
+def test_fig5_rows_order_heads_and_keep_every_condition(tmp_path):
+    fake_job(tmp_path, 0, "dgpnp", {0.0: 0.05, 9.0: 0.02})
+    fake_job(tmp_path, 1, "ransac_epnp", {0.0: 0.0, 9.0: 0.03})
+    fake_job(tmp_path, 2, "dgpnp", {0.0: 0.04, 9.0: 0.01})  # a second dgpnp job is kept apart
+    rows = fig5_rows(collect_runs(tmp_path))
+    assert [r["head"] for r in rows] == ["ransac_epnp", "ransac_epnp", "dgpnp", "dgpnp", "dgpnp#2", "dgpnp#2"]
+    assert [r["sigma"] for r in rows[:2]] == [0.0, 9.0]
+    assert rows[2]["add_mean"] == 0.05 and rows[-1]["add_mean"] == 0.01
+
+
+def test_write_tables_writes_csv_markdown_and_plot(tmp_path):
+    fake_job(tmp_path, 0, "ransac_epnp", {0.0: 0.0, 15.0: 0.03}, ratio=0.1)
+    fake_job(tmp_path, 1, "ransac_epnp", {0.0: 0.001, 15.0: 0.04}, ratio=0.3)
+    paths = write_tables(tmp_path, ["fig5"])
+    assert {p.name for p in paths} == {"fig5.csv", "fig5.md", "fig5.png"}
+    with (tmp_path / "fig5.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ["head", "outlier_ratio", "sigma", "add_mean", "add_recall_0.1d", "rep_recall_5px", "n"]
+    assert len(rows) == 4 and float(rows[1]["add_mean"]) == 0.03
+    md = (tmp_path / "fig5.md").read_text()
+    assert "| RANSAC-EPnP | 0.0 | 30.0 |" in md and "10% outliers" in md and "30% outliers" in md
+    assert (tmp_path / "fig5.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_bad_sweeps_raise_clear_errors(tmp_path):
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        collect_runs(tmp_path / "nope")
+    with pytest.raises(FileNotFoundError, match="no metrics.json"):
+        collect_runs(tmp_path)
+    (tmp_path / "0").mkdir()
+    (tmp_path / "0" / "metrics.json").write_text("{oops")
+    with pytest.raises(ValueError, match="0/metrics.json: not valid JSON"):
+        collect_runs(tmp_path)
+    (tmp_path / "0" / "metrics.json").write_text(json.dumps({"per_condition": []}))
+    with pytest.raises(ValueError, match="choices.pnp"):
+        fig5_rows(collect_runs(tmp_path))
+    with pytest.raises(ValueError, match="unknown table"):
+        SweepTableWriter(tables=["table9"])
