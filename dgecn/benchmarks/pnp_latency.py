@@ -1,0 +1,112 @@
+"""Per-instance inference latency of every PnP head on the sphere test data.
+
+    python -m dgecn.benchmarks.pnp_latency [--json PATH] [--heads dgpnp,ransac_epnp ...]
+
+For each head (built from ``conf/pnp/<head>.yaml``, untrained weights are fine for timing) it
+times batch 1 (the median over ``--instances`` single-instance calls) and batch 64 (the median
+over ``--repeats`` calls on the same 64 instances, divided by 64), in one process, on the same
+data, in eval mode without gradients, after a warm-up that is not counted. The ratio column is
+``ransac_epnp``'s time divided by the head's (> 1 = faster than RANSAC-EPnP).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import torch
+
+from datamodules.sphere import SphereDataset, collate_correspondence_samples
+from dgecn.extractors.base import Correspondences
+
+__all__ = ["HEADS", "build_head", "time_head", "main"]
+
+HEADS = ["ransac_epnp", "oracle", "bpnp", "pointnet", "patch", "dgpnp"]
+CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+
+
+def build_head(name: str) -> torch.nn.Module:
+    """Instantiate ``conf/pnp/<name>.yaml`` through the train config (so interpolations resolve)."""
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+        cfg = compose("train", overrides=[f"pnp={name}"])
+    return instantiate(cfg.pnp).eval()
+
+
+def _slice(corr: Correspondences, i: int, j: int) -> Correspondences:
+    from dataclasses import fields
+
+    return Correspondences(**{f.name: (v[i:j] if isinstance(v := getattr(corr, f.name), torch.Tensor) else v) for f in fields(Correspondences)})
+
+
+@torch.no_grad()
+def time_head(head: torch.nn.Module, corr: Correspondences, instances: int = 16, repeats: int = 5) -> dict[str, float]:
+    """``{"batch1_ms": ..., "batch64_ms_per_instance": ...}`` (medians, warm-up excluded)."""
+    n = corr.num_instances
+    head(_slice(corr, 0, 1))  # warm-up
+    head(corr)
+    one = []
+    for i in range(min(instances, n)):
+        c = _slice(corr, i, i + 1)
+        t0 = time.perf_counter()
+        head(c)
+        one.append(time.perf_counter() - t0)
+    full = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        head(corr)
+        full.append(time.perf_counter() - t0)
+    return {"batch1_ms": 1000 * statistics.median(one), "batch64_ms_per_instance": 1000 * statistics.median(full) / n}
+
+
+def main(argv: Sequence[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--json", type=Path, help="also write the figures here")
+    p.add_argument("--heads", default=",".join(HEADS), help="comma-separated pnp config names")
+    p.add_argument("--sigma", type=float, default=9.0, help="noise of the test data (px)")
+    p.add_argument("--outlier-ratio", type=float, default=0.3)
+    p.add_argument("--instances", type=int, default=16, help="single-instance calls timed for batch 1")
+    p.add_argument("--repeats", type=int, default=5, help="batch-64 calls timed")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0 = torch's default)")
+    a = p.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    heads = [h.strip() for h in a.heads.split(",") if h.strip()]
+    if "ransac_epnp" not in heads:
+        heads.insert(0, "ransac_epnp")  # the reference of the ratio column
+    ds = SphereDataset(64, a.sigma, a.outlier_ratio, seed=0, stream=100)
+    corr = collate_correspondence_samples([ds[i] for i in range(64)])["corr"]
+    results = {}
+    for name in heads:
+        results[name] = time_head(build_head(name), corr, a.instances, a.repeats)
+    ref = results["ransac_epnp"]
+    for r in results.values():
+        r["speedup_batch1"] = ref["batch1_ms"] / r["batch1_ms"]
+        r["speedup_batch64"] = ref["batch64_ms_per_instance"] / r["batch64_ms_per_instance"]
+    print(
+        f"PnP latency on sphere test data (sigma={a.sigma:g} px, {a.outlier_ratio:.0%} outliers, "
+        f"{corr.num_groups}x{corr.num_hypotheses} hypotheses, {torch.get_num_threads()} threads)"
+    )
+    print(f"| head | batch 1 (ms) | batch 64 (ms / instance) | x RANSAC-EPnP (batch 1) | x RANSAC-EPnP (batch 64) |")
+    print("|---|---|---|---|---|")
+    for name, r in results.items():
+        print(
+            f"| {name} | {r['batch1_ms']:.2f} | {r['batch64_ms_per_instance']:.2f} | "
+            f"{r['speedup_batch1']:.2f} | {r['speedup_batch64']:.2f} |"
+        )
+    payload = {"threads": torch.get_num_threads(), "sigma": a.sigma, "outlier_ratio": a.outlier_ratio, "heads": results}
+    if a.json:
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(payload, indent=2))
+        print(f"wrote {a.json}")
+    return payload
+
+
+if __name__ == "__main__":
+    main()
