@@ -1,0 +1,261 @@
+"""Render the built-in synthetic dataset into the BOP layout.
+
+Each scene is a static arrangement of the objects standing on a textured ground plane (random
+yaw, a random resting side, no interpenetration; they occlude each other from low views), lit
+by one directional light with random direction, intensity and tint (Lambertian, so every view
+of a scene sees the same colours: what a photometric loss between neighbour views needs),
+seen by ``views`` cameras looking at the scene from random azimuths, elevations and
+distances. Per view: ``rgb/`` (PNG), ``depth/`` (uint16, ``depth_scale`` = 0.1 mm per unit),
+``mask/`` and ``mask_visib/`` (``IMID_GTID.png``), and the entries of ``scene_gt.json``,
+``scene_gt_info.json`` and ``scene_camera.json`` (with ``cam_R_w2c``/``cam_t_w2c``).
+Splits: ``train_pbr`` and ``test`` (+ ``test_targets_bop19.json``).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import trimesh
+
+from .. import bop_io
+from ..render import Mesh, Renderer, full_masks, make_renderer
+from .objects import SynthObject, make_objects, models_info_entry
+
+log = logging.getLogger(__name__)
+
+__all__ = ["SynthParams", "generate", "dataset_dir", "ensure_dataset", "look_at", "DEPTH_SCALE"]
+
+DEPTH_SCALE = 0.1  # mm per stored depth unit (max 6.5 m)
+COMPLETE = ".complete"
+
+
+@dataclass(frozen=True)
+class SynthParams:
+    """Everything that determines the generated dataset (and so its cache key)."""
+
+    scenes: int = 8  # train_pbr scenes
+    test_scenes: int = 2
+    views: int = 6  # camera views per scene
+    width: int = 320
+    height: int = 240
+    focal: float = 360.0  # px
+    num_objects: int = 5
+    seed: int = 0
+    min_visib_fract: float = 0.1  # test targets: instances at least this visible
+    version: int = 1  # bump when the generator changes what it writes
+
+    def __post_init__(self) -> None:
+        for k in ("scenes", "views", "width", "height"):
+            if getattr(self, k) < 1:
+                raise ValueError(f"synth {k} must be >= 1, got {getattr(self, k)}")
+        if self.test_scenes < 0:
+            raise ValueError(f"synth test_scenes must be >= 0, got {self.test_scenes}")
+
+    def key(self) -> str:
+        return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.focal, 0.0, (self.width - 1) / 2.0], [0.0, self.focal, (self.height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = np.array([0.0, 0.0, 1.0])) -> tuple[np.ndarray, np.ndarray]:
+    """World-to-camera ``R (3, 3)``, ``t (3,)`` of an OpenCV camera (x right, y down, z forward) at
+    ``eye`` looking at ``target`` (metres)."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-8:
+        x = np.cross(z, np.array([0.0, 1.0, 0.0]))
+    x = x / np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack((x, y, z))
+    return R, -R @ eye
+
+
+def _ground(rng: np.random.Generator, size: float = 1.2, n: int = 96) -> trimesh.Trimesh:
+    """A textured square at z = 0: checker + stripes + noise in random colours."""
+    lin = np.linspace(-size / 2, size / 2, n + 1)
+    xx, yy = np.meshgrid(lin, lin)
+    v = np.stack((xx.ravel(), yy.ravel(), np.zeros(xx.size)), -1)
+    idx = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    f = np.concatenate((np.stack((a, b, c), -1), np.stack((a, c, d), -1)))
+    c1, c2 = rng.uniform(0.1, 0.9, 3), rng.uniform(0.1, 0.9, 3)
+    period = rng.uniform(0.04, 0.12)
+    checker = ((np.floor(v[:, 0] / period) + np.floor(v[:, 1] / period)) % 2)[:, None]
+    stripes = 0.5 + 0.5 * np.sin(v @ rng.normal(0, 60, 3))[:, None]
+    col = checker * c1 + (1 - checker) * c2
+    col = np.clip(col * (0.7 + 0.3 * stripes) + rng.normal(0, 0.05, col.shape), 0, 1)
+    m = trimesh.Trimesh(v, f, process=False)
+    m.visual = trimesh.visual.ColorVisuals(m, vertex_colors=np.concatenate((np.rint(col * 255), np.full((len(v), 1), 255)), 1).astype(np.uint8))
+    return m
+
+
+def _albedo(mesh: trimesh.Trimesh) -> np.ndarray:
+    return np.asarray(mesh.visual.vertex_colors, dtype=np.float64)[:, :3] / 255.0
+
+
+def _shade(albedo: np.ndarray, normals_world: np.ndarray, light: dict) -> np.ndarray:
+    lam = np.clip(normals_world @ light["direction"], 0.0, None)
+    return np.clip(albedo * light["tint"] * (light["ambient"] + light["diffuse"] * lam[:, None]), 0.0, 1.0)
+
+
+def _place(objects: list[SynthObject], rng: np.random.Generator) -> list[np.ndarray]:
+    """Model-to-world ``(4, 4)`` poses: random resting side and yaw, on the ground, apart."""
+    poses, placed = [], []
+    for obj in objects:
+        rest = [np.eye(3), trimesh.transformations.rotation_matrix(np.pi / 2, [1, 0, 0])[:3, :3], trimesh.transformations.rotation_matrix(np.pi / 2, [0, 1, 0])[:3, :3]]
+        R_rest = rest[rng.integers(len(rest))]
+        yaw = rng.uniform(0, 2 * np.pi)
+        R_yaw = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])[:3, :3]
+        R = R_yaw @ R_rest
+        v = obj.mesh.vertices @ R.T
+        radius = float(np.linalg.norm(v[:, :2], axis=1).max())
+        for _ in range(200):
+            xy = rng.uniform(-0.11, 0.11, 2)
+            if all(np.linalg.norm(xy - p) > radius + r + 0.005 for p, r in placed):
+                break
+        else:  # crowded: put it further out
+            xy = rng.normal(0, 1, 2)
+            xy = xy / np.linalg.norm(xy) * (0.2 + radius + max(r for _, r in placed))
+        placed.append((xy, radius))
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = [xy[0], xy[1], -v[:, 2].min()]
+        poses.append(T)
+    return poses
+
+
+def _bbox(mask: np.ndarray) -> list[int]:
+    ys, xs = np.nonzero(mask)
+    if len(xs) == 0:
+        return [-1, -1, -1, -1]
+    return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
+
+
+def _background(rng: np.random.Generator, W: int, H: int) -> np.ndarray:
+    """Random smooth colour noise for the pixels no mesh covers."""
+    small = rng.uniform(0, 1, (max(H // 16, 2), max(W // 16, 2), 3)).astype(np.float32)
+    return cv2.resize(small, (W, H), interpolation=cv2.INTER_CUBIC).clip(0, 1)
+
+
+def render_scene(
+    out_dir: Path, objects: list[SynthObject], params: SynthParams, rng: np.random.Generator, renderer: Renderer
+) -> dict:
+    """Render one scene's views into ``out_dir`` (a BOP scene folder); returns its gt/info/camera dicts."""
+    W, H, K = params.width, params.height, params.K
+    n = len(objects)
+    order = rng.permutation(n)[: rng.integers(max(2, n - 1), n + 1)]  # a random subset of 2..n objects
+    scene_objs = [objects[i] for i in sorted(order)]
+    m2w = _place(scene_objs, rng)
+    ground = _ground(rng)
+    light_dir = np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), 1.0])
+    light = {"direction": light_dir / np.linalg.norm(light_dir), "ambient": rng.uniform(0.3, 0.5), "diffuse": rng.uniform(0.5, 0.8), "tint": rng.uniform(0.85, 1.15, 3)}
+    meshes = []
+    for obj, T in zip(scene_objs, m2w):
+        nrm = obj.mesh.vertex_normals @ T[:3, :3].T
+        meshes.append(Mesh(obj.mesh.vertices, obj.mesh.faces, _shade(_albedo(obj.mesh), nrm, light)))
+    ground_mesh = Mesh(ground.vertices, ground.faces, _shade(_albedo(ground), np.tile([0.0, 0.0, 1.0], (len(ground.vertices), 1)), light))
+    for sub in ("rgb", "depth", "mask", "mask_visib"):
+        (out_dir / sub).mkdir(parents=True, exist_ok=True)
+    center = np.array([0.0, 0.0, 0.03])
+    scene_gt, scene_info, scene_cam = {}, {}, {}
+    for im_id in range(params.views):
+        az, el, dist = rng.uniform(0, 2 * np.pi), np.deg2rad(rng.uniform(20, 60)), rng.uniform(0.45, 0.7)
+        eye = center + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+        R_w2c, t_w2c = look_at(eye, center + rng.normal(0, 0.02, 3))
+        poses = [(R_w2c @ T[:3, :3], R_w2c @ T[:3, 3] + t_w2c) for T in m2w]
+        out = renderer.render([*meshes, ground_mesh], [*poses, (R_w2c, t_w2c)], K, (W, H))
+        bg = out.inst < 0
+        rgb = np.where(bg[..., None], _background(rng, W, H), out.rgb)
+        cv2.imwrite(str(out_dir / "rgb" / f"{im_id:06d}.png"), cv2.cvtColor(np.rint(rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
+        depth_units = np.rint(out.depth * 1000.0 / DEPTH_SCALE)
+        cv2.imwrite(str(out_dir / "depth" / f"{im_id:06d}.png"), np.clip(depth_units, 0, 65535).astype(np.uint16))
+        full = full_masks(renderer, meshes, poses, K, (W, H))
+        gts, infos = [], []
+        for gt_id, (obj, (R, t)) in enumerate(zip(scene_objs, poses)):
+            visib = out.inst == gt_id
+            cv2.imwrite(str(out_dir / "mask" / f"{im_id:06d}_{gt_id:06d}.png"), full[gt_id].astype(np.uint8) * 255)
+            cv2.imwrite(str(out_dir / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"), visib.astype(np.uint8) * 255)
+            n_all, n_vis = int(full[gt_id].sum()), int(visib.sum())
+            gts.append({"obj_id": obj.obj_id, "R": R, "t": t})
+            infos.append(
+                {
+                    "bbox_obj": _bbox(full[gt_id]),
+                    "bbox_visib": _bbox(visib),
+                    "px_count_all": n_all,
+                    "px_count_valid": int((full[gt_id] & (depth_units > 0)).sum()),
+                    "px_count_visib": n_vis,
+                    "visib_fract": float(n_vis / n_all) if n_all else 0.0,
+                }
+            )
+        scene_gt[im_id], scene_info[im_id] = gts, infos
+        scene_cam[im_id] = {"K": K, "depth_scale": DEPTH_SCALE, "R_w2c": R_w2c, "t_w2c": t_w2c}
+    bop_io.save_scene_gt(out_dir / "scene_gt.json", scene_gt)
+    bop_io.save_scene_gt_info(out_dir / "scene_gt_info.json", scene_info)
+    bop_io.save_scene_camera(out_dir / "scene_camera.json", scene_cam)
+    return {"gt": scene_gt, "info": scene_info}
+
+
+def _write_models(root: Path, objects: list[SynthObject]) -> None:
+    info = {o.obj_id: models_info_entry(o) for o in objects}
+    for sub in ("models", "models_eval"):
+        for o in objects:
+            bop_io.save_model(root / sub / f"obj_{o.obj_id:06d}.ply", o.mesh)
+        bop_io.save_models_info(root / sub / "models_info.json", info)
+
+
+def generate(root: str | Path, params: SynthParams = SynthParams(), renderer: Renderer | None = None, progress: Callable[[int, int], None] | None = None) -> Path:
+    """Write the dataset under ``root`` (deterministic for ``params``); returns ``root``.
+
+    ``progress(done, total)`` is called after each scene.
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    (root / COMPLETE).unlink(missing_ok=True)
+    renderer = renderer or make_renderer("auto")
+    objects = make_objects(params.num_objects, seed=params.seed)
+    _write_models(root, objects)
+    bop_io.save_json(root / "camera.json", {"cx": params.K[0, 2], "cy": params.K[1, 2], "fx": params.focal, "fy": params.focal, "width": params.width, "height": params.height, "depth_scale": DEPTH_SCALE})
+    total = params.scenes + params.test_scenes
+    targets = []
+    for s in range(total):
+        split, scene_id = ("train_pbr", s) if s < params.scenes else ("test", s - params.scenes)
+        rng = np.random.default_rng([params.seed, s])
+        res = render_scene(root / split / f"{scene_id:06d}", objects, params, rng, renderer)
+        if split == "test":
+            for im_id, infos in res["info"].items():
+                counts: dict[int, int] = {}
+                for g, inf in zip(res["gt"][im_id], infos):
+                    if inf["visib_fract"] >= params.min_visib_fract:
+                        counts[g["obj_id"]] = counts.get(g["obj_id"], 0) + 1
+                targets += [{"scene_id": scene_id, "im_id": im_id, "obj_id": o, "inst_count": c} for o, c in sorted(counts.items())]
+        if progress:
+            progress(s + 1, total)
+    bop_io.save_test_targets(root / "test_targets_bop19.json", targets)
+    (root / "synth_params.json").write_text(json.dumps({**asdict(params), "renderer": renderer.name}, indent=2))
+    (root / COMPLETE).write_text("ok\n")
+    return root
+
+
+def dataset_dir(cache_dir: str | Path, params: SynthParams) -> Path:
+    """Where the dataset of ``params`` lives in the cache: ``cache_dir/synth_<key>``."""
+    return Path(cache_dir) / f"synth_{params.key()}"
+
+
+def ensure_dataset(cache_dir: str | Path, params: SynthParams) -> Path:
+    """The cached dataset of ``params``, generated first if missing or incomplete."""
+    root = dataset_dir(cache_dir, params)
+    if (root / COMPLETE).is_file():
+        return root
+    log.info("generating the synthetic BOP dataset into %s (first use; cached afterwards)", root)
+    print(f"generating the synthetic BOP dataset into {root} (first use; cached afterwards)", flush=True)
+    return generate(root, params)

@@ -1,0 +1,209 @@
+"""The generated synthetic BOP dataset: geometry, annotations, determinism, cache."""
+
+import hashlib
+import json
+import subprocess
+import sys
+
+import cv2
+import numpy as np
+import pytest
+import trimesh
+from scipy.spatial import cKDTree
+
+from datamodules import bop_io
+from datamodules.bop import relative_motion, scan_split
+from datamodules.synth import SynthParams, dataset_dir, ensure_dataset, generate
+
+from .conftest import ROOT
+from .synth_fixture import TINY_SYNTH, tiny_synth_root
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return tiny_synth_root(tmp_path_factory)
+
+
+def surface_tree(mesh: trimesh.Trimesh, spacing: float = 3e-4) -> cKDTree:
+    n = int(mesh.area / spacing**2)
+    pts, _ = trimesh.sample.sample_surface(mesh, n, seed=0)
+    return cKDTree(np.concatenate((pts, mesh.vertices)))
+
+
+def test_layout_and_models_info(root):
+    for p in ("models/models_info.json", "models_eval/models_info.json", "camera.json", "test_targets_bop19.json",
+              "train_pbr/000000/scene_gt.json", "train_pbr/000001/scene_camera.json", "test/000000/scene_gt_info.json",
+              "train_pbr/000000/rgb/000000.png", "train_pbr/000000/depth/000002.png",
+              "train_pbr/000000/mask/000000_000000.png", "train_pbr/000000/mask_visib/000000_000000.png"):
+        assert (root / p).is_file(), p
+    info = bop_io.load_models_info(root / "models_eval" / "models_info.json")
+    assert sorted(info) == [1, 2, 3, 4, 5]
+    assert len(info[3]["symmetries_discrete"]) == 3 and not info[3]["symmetries_continuous"]  # brick
+    assert len(info[4]["symmetries_continuous"]) == 1  # cone
+    assert not len(info[1]["symmetries_discrete"]) and not info[1]["symmetries_continuous"]
+    raw = json.loads((root / "models_eval" / "models_info.json").read_text())
+    assert 50 < raw["1"]["diameter"] < 400  # millimetres in the file
+    for i in info:
+        mesh = bop_io.load_model(root / "models_eval" / f"obj_{i:06d}.ply")
+        d = np.linalg.norm(mesh.vertices[:, None] - mesh.vertices[None, :: 7], axis=-1).max()
+        assert d <= info[i]["diameter"] + 1e-6 and d > 0.95 * info[i]["diameter"]
+
+
+def test_symmetry_annotations_map_the_model_onto_itself(root):
+    info = bop_io.load_models_info(root / "models_eval" / "models_info.json")
+    mesh = bop_io.load_model(root / "models_eval" / "obj_000003.ply")
+    tree = surface_tree(mesh, 1e-3)
+    for T in info[3]["symmetries_discrete"]:
+        moved = mesh.vertices @ T[:3, :3].T + T[:3, 3]
+        assert tree.query(moved)[0].max() < 2e-3
+
+
+def test_depth_in_visible_masks_lies_on_the_model_surface(root):
+    scenes = scan_split(root, "train_pbr")
+    sc = scenes[0]
+    trees = {}
+    checked = 0
+    for im_id, gts in sc.gt.items():
+        cam = sc.camera[im_id]
+        depth = bop_io.load_depth(sc.path / "depth" / f"{im_id:06d}.png", cam["depth_scale"])
+        K = cam["K"]
+        for gt_id, g in enumerate(gts):
+            mask = cv2.imread(str(sc.path / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+            vs, us = np.nonzero(mask)
+            if len(us) < 20:
+                continue
+            z = depth[vs, us].astype(np.float64)
+            X = np.stack(((us - K[0, 2]) / K[0, 0] * z, (vs - K[1, 2]) / K[1, 1] * z, z), -1)
+            Xm = (X - g["t"]) @ g["R"]  # camera -> model frame
+            if g["obj_id"] not in trees:
+                trees[g["obj_id"]] = surface_tree(bop_io.load_model(root / "models_eval" / f"obj_{g['obj_id']:06d}.ply"))
+            dist = trees[g["obj_id"]].query(Xm)[0]
+            assert dist.max() < 1e-3, (im_id, gt_id, dist.max())
+            checked += 1
+    assert checked >= 6
+
+
+def test_masks_match_scene_gt_info(root):
+  fracts = []
+  for sc in scan_split(root, "test") + scan_split(root, "train_pbr"):
+    for im_id, infos in sc.info.items():
+        for gt_id, inf in enumerate(infos):
+            full = cv2.imread(str(sc.path / "mask" / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+            vis = cv2.imread(str(sc.path / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+            assert inf["px_count_all"] == full.sum() and inf["px_count_visib"] == vis.sum()
+            assert (vis <= full).all()
+            assert inf["visib_fract"] == pytest.approx(vis.sum() / max(full.sum(), 1))
+            if vis.any():
+                ys, xs = np.nonzero(vis)
+                assert list(inf["bbox_visib"]) == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+            fracts.append(inf["visib_fract"])
+  assert min(fracts) < 0.9  # objects occlude each other
+
+
+def test_test_targets_list_the_visible_instances(root):
+    targets = bop_io.load_test_targets(root / "test_targets_bop19.json")
+    sc = scan_split(root, "test")[0]
+    expected = {}
+    for im_id, infos in sc.info.items():
+        for g, inf in zip(sc.gt[im_id], infos):
+            if inf["visib_fract"] >= TINY_SYNTH.min_visib_fract:
+                expected[(0, im_id, g["obj_id"])] = expected.get((0, im_id, g["obj_id"]), 0) + 1
+    assert {(t["scene_id"], t["im_id"], t["obj_id"]): t["inst_count"] for t in targets} == expected
+
+
+def test_world_poses_are_consistent_across_views(root):
+    """Objects are static: T_w2c^-1 T_m2c is the same model-to-world pose in every view."""
+    sc = scan_split(root, "train_pbr")[0]
+    ref = None
+    for im_id, gts in sc.gt.items():
+        cam = sc.camera[im_id]
+        R_c2w = cam["R_w2c"].T
+        poses = [(R_c2w @ g["R"], R_c2w @ (g["t"] - cam["t_w2c"])) for g in gts]
+        if ref is None:
+            ref = poses
+            continue
+        for (R, t), (R0, t0) in zip(poses, ref):
+            assert np.allclose(R, R0, atol=1e-6) and np.allclose(t, t0, atol=1e-6)
+
+
+def test_neighbour_motion_warps_a_view_onto_its_neighbour(root):
+    sc = scan_split(root, "train_pbr")[0]
+    a, b = 0, 1
+    T = relative_motion(sc, a, b)
+    K = sc.camera[a]["K"]
+    da = bop_io.load_depth(sc.path / "depth" / f"{a:06d}.png", sc.camera[a]["depth_scale"])
+    db = bop_io.load_depth(sc.path / "depth" / f"{b:06d}.png", sc.camera[b]["depth_scale"])
+    ia = cv2.imread(str(sc.path / "rgb" / f"{a:06d}.png")).astype(np.float64)
+    ib = cv2.imread(str(sc.path / "rgb" / f"{b:06d}.png")).astype(np.float64)
+    vs, us = np.nonzero(da > 0)
+    z = da[vs, us].astype(np.float64)
+    X = np.stack(((us - K[0, 2]) / K[0, 0] * z, (vs - K[1, 2]) / K[1, 1] * z, z), -1) @ T[:3, :3].T + T[:3, 3]
+    uv = np.rint(X[:, :2] / X[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]).astype(int)
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < db.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < db.shape[0])
+    zb = db[uv[inside, 1], uv[inside, 0]]
+    visible = np.abs(zb - X[inside, 2]) < 0.01  # not occluded in view b
+    assert visible.mean() > 0.5
+    # the warped depth agrees where visible (rounding to pixels: a few mm on slanted surfaces)
+    assert np.median(np.abs(zb - X[inside, 2])[visible]) < 2e-3
+    # and so do the colours (Lambertian: view-independent appearance)
+    diff = np.abs(ia[vs[inside][visible], us[inside][visible]] - ib[uv[inside][visible, 1], uv[inside][visible, 0]]).mean(-1)
+    assert np.median(diff) < 12.0  # of 255, texture edges and resampling included
+
+
+def test_relative_motion_from_object_poses_and_disagreeing_pairs(root):
+    sc = scan_split(root, "train_pbr")[0]
+    T_cam = relative_motion(sc, 0, 2)
+    for c in sc.camera.values():
+        c.pop("R_w2c")
+        c.pop("t_w2c")
+    T_obj = relative_motion(sc, 0, 2)
+    assert np.allclose(T_obj, T_cam, atol=1e-6)
+    g = sc.gt[2][0]
+    g["t"] = g["t"] + np.array([0.05, 0.0, 0.0])  # that object moved: the views disagree
+    assert relative_motion(sc, 0, 2) is None
+
+
+def test_generation_is_deterministic_and_cached(tmp_path, monkeypatch):
+    params = SynthParams(scenes=1, test_scenes=0, views=2, width=64, height=48, focal=70.0, num_objects=2, seed=5)
+
+    def digest(root):
+        h = hashlib.sha1()
+        for p in sorted(root.rglob("*")):
+            if p.is_file() and p.suffix in (".png", ".json") and p.name != "synth_params.json":
+                h.update(p.relative_to(root).as_posix().encode() + p.read_bytes())
+        return h.hexdigest()
+
+    a = generate(tmp_path / "a", params)
+    b = generate(tmp_path / "b", params)
+    assert digest(a) == digest(b)
+    c = generate(tmp_path / "c", SynthParams(**{**params.__dict__, "seed": 6}))
+    assert digest(c) != digest(a)
+    root = ensure_dataset(tmp_path / "cache", params)
+    assert root == dataset_dir(tmp_path / "cache", params) and (root / ".complete").is_file()
+    import importlib
+
+    gen = importlib.import_module("datamodules.synth.generate")
+
+    monkeypatch.setattr(gen, "generate", lambda *a, **k: pytest.fail("regenerated a cached dataset"))
+    assert ensure_dataset(tmp_path / "cache", params) == root
+    assert dataset_dir(tmp_path / "cache", SynthParams(**{**params.__dict__, "views": 3})) != root
+
+
+def test_bad_synth_params():
+    with pytest.raises(ValueError, match="views"):
+        SynthParams(views=0)
+    from datamodules.synth import make_objects
+
+    with pytest.raises(ValueError, match="num_objects"):
+        make_objects(7)
+
+
+def test_cli_generates_a_dataset(tmp_path):
+    p = subprocess.run(
+        [sys.executable, "-m", "datamodules.synth", "--out", str(tmp_path / "s"), "--scenes", "1", "--test-scenes", "1",
+         "--views", "2", "--size", "64", "48", "--focal", "70", "--objects", "2", "--seed", "1"],
+        cwd=ROOT, capture_output=True, text=True, timeout=300,
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert "wrote 4 images" in p.stdout
+    assert (tmp_path / "s" / "test" / "000000" / "rgb" / "000001.png").is_file()
