@@ -143,7 +143,7 @@ class PnPStage(LightningModule):
                 "n_invalid": m["n_invalid"],
             }
             rows.append(row)
-            tag = "_".join(f"{k}={v:g}" for k, v in cond.items()) or "all"
+            tag = "_".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in cond.items()) or "all"
             for k in ("add_mean", "add_recall_0.1d", "rep_recall_5px"):
                 self.log(f"test/{tag}/{k}", row[k], add_dataloader_idx=False)
             metric.reset()

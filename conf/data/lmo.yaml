@@ -1,0 +1,45 @@
+# LM-O (Linemod-Occluded) in BOP format: python train.py data=lmo data.root=/path/to/bop/lmo
+# Expected under data.root: models_eval/, test/ (+ test_targets_bop19.json), train_pbr/.
+_target_: datamodules.bop.BOPDataModule
+dataset: lmo
+root: ???                 # the folder holding models_eval/, train_pbr/, test/
+cache_dir: ${paths.data_dir}
+synth: null
+train_splits: [train_pbr]
+val_split: test
+test_split: test
+targets: test_targets_bop19.json
+keyframes: null
+obj_ids: [1, 5, 6, 8, 9, 10, 11, 12]  # the 8 annotated LM-O objects
+symmetric: [10, 11]       # eggbox, glue: evaluated with ADD-S
+names: {1: ape, 5: can, 6: cat, 8: driller, 9: duck, 10: eggbox, 11: glue, 12: holepuncher}
+num_keypoints: 8          # FPS surface keypoints (the centre is added for extractors)
+num_regions: 64           # FPS surface regions (GDR-Net-style region labels)
+depth_range: [0.3, 1.5]   # metres
+crop_size: 256
+out_size: 64
+pad_scale: 1.5
+scale_jitter: 0.25        # dynamic zoom-in (training only)
+shift_jitter: 0.25
+num_neighbours: 2
+min_visib_fract: 0.1
+xyz_maps: auto            # auto | depth | render | off
+augment:                  # training only; null = off
+  color_prob: 0.8
+  brightness: 0.3
+  contrast: 0.3
+  saturation: 0.3
+  blur_prob: 0.3
+  blur_sigma: 1.5
+  noise_prob: 0.3
+  noise_std: 0.03
+  bg_prob: 0.3
+hypotheses:               # simulated keypoint hypotheses, so PnP heads run before an extractor exists
+  num: 64
+  sigma: [0.0, 8.0]
+  outlier_ratio: [0.0, 0.2]
+  test_sigma: 4.0
+  test_outlier_ratio: 0.1
+batch_size: 8
+num_workers: 0
+seed: 0

@@ -1,0 +1,54 @@
+# Our built-in synthetic BOP dataset, rendered on first use into ${paths.data_dir}/synth_<key>
+# (key = hash of the `synth` parameters) and reused afterwards. Set `root` to use a dataset
+# written with `python -m datamodules.synth --out DIR`.
+_target_: datamodules.bop.BOPDataModule
+dataset: synth
+root: null
+cache_dir: ${paths.data_dir}
+synth:                    # SynthParams (datamodules/synth/generate.py); ~10 s on 2 CPU cores with EGL
+  scenes: 16              # train_pbr scenes
+  test_scenes: 3
+  views: 8                # static-scene camera views (neighbour views for the photometric loss)
+  width: 320
+  height: 240
+  focal: 360.0
+  num_objects: 5          # drill, bracket, brick (discrete sym.), cone (continuous sym.), mug
+  seed: 0
+train_splits: [train_pbr]
+val_split: test
+test_split: test
+targets: test_targets_bop19.json
+keyframes: null
+obj_ids: null             # every object in models_info.json
+symmetric: null           # null = the objects with symmetries in models_info.json (3, 4)
+names: {1: drill, 2: bracket, 3: brick, 4: cone, 5: mug, 6: duck}
+num_keypoints: 8          # FPS surface keypoints (the centre is added for extractors)
+num_regions: 64           # FPS surface regions (GDR-Net-style region labels)
+depth_range: [0.2, 1.2]   # metres
+crop_size: 256
+out_size: 64
+pad_scale: 1.5
+scale_jitter: 0.25        # dynamic zoom-in (training only)
+shift_jitter: 0.25
+num_neighbours: 2
+min_visib_fract: 0.1
+xyz_maps: auto            # auto | depth | render | off
+augment:                  # training only; null = off
+  color_prob: 0.8
+  brightness: 0.3
+  contrast: 0.3
+  saturation: 0.3
+  blur_prob: 0.3
+  blur_sigma: 1.5
+  noise_prob: 0.3
+  noise_std: 0.03
+  bg_prob: 0.3
+hypotheses:               # simulated keypoint hypotheses, so PnP heads run before an extractor exists
+  num: 64
+  sigma: [0.0, 8.0]
+  outlier_ratio: [0.0, 0.2]
+  test_sigma: 4.0
+  test_outlier_ratio: 0.1
+batch_size: 8
+num_workers: 0
+seed: 0

@@ -1,0 +1,670 @@
+"""One reader for every BOP dataset: LM-O, YCB-V and our synthetic set.
+
+``BOPDataset`` yields one image per item: RGB, ``K``, depth when the split has it, every
+annotated instance (obj id, pose, visible mask if present, boxes), up to ``num_neighbours``
+other views of the same static scene with their relative camera motion, and per instance the
+zoom-in crop with ``K_crop`` and the targets every stage needs in it (visible mask, depth,
+2D keypoints, xyz coordinate map, surface-region labels). ``collate_bop`` stacks images and
+concatenates instances (``inst_image`` says which image each belongs to).
+
+Relative motion of a neighbour view: ``X_nbr = T_rel[:3, :3] X + T_rel[:3, 3]`` for a point
+``X`` in this view's camera frame (metres). It comes from ``cam_R_w2c/cam_t_w2c`` when both
+views have them, else from the poses of the objects seen in both views (the scene is static);
+a pair whose per-object estimates disagree (> ``pair_rot_tol`` degrees or ``pair_trans_tol``
+metres) is not used.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from lightning import LightningDataModule
+from torch.utils.data import DataLoader, Dataset
+
+from . import bop_io
+from .crops import crop_affine, crop_image, dynamic_zoom_in, xywh_to_center_side
+from .registry import ObjectRegistry
+
+log = logging.getLogger(__name__)
+
+__all__ = ["BOPDataModule", "BOPDataset", "Augment", "HypothesisSim", "collate_bop", "relative_motion", "scan_split"]
+
+LAYOUT = (
+    "<root>/models_eval/models_info.json and obj_XXXXXX.ply, "
+    "<root>/<split>/<scene 6 digits>/{rgb|gray}/, scene_gt.json, scene_camera.json "
+    "[, scene_gt_info.json, depth/, mask_visib/]"
+)
+
+
+# ------------------------------------------------------------------------------ index
+@dataclass
+class SceneData:
+    split: str
+    scene_id: int
+    path: Path
+    gt: dict[int, list[dict]]
+    info: dict[int, list[dict]] | None
+    camera: dict[int, dict]
+    rgb_dir: str
+    rgb_ext: dict[int, str] = field(default_factory=dict)
+    has_depth: bool = False
+    has_masks: bool = False
+
+
+def scan_split(root: Path, split: str) -> list[SceneData]:
+    """Every scene of ``root/split``; raises with the expected layout when it is missing."""
+    d = root / split
+    if not d.is_dir():
+        have = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
+        raise FileNotFoundError(f"split {split!r} not found: no folder {d} (the root has {have}); expected {LAYOUT}")
+    scenes = []
+    for sd in sorted(p for p in d.iterdir() if p.is_dir() and p.name.isdigit()):
+        gt_path, cam_path = sd / "scene_gt.json", sd / "scene_camera.json"
+        for p in (gt_path, cam_path):
+            if not p.is_file():
+                raise FileNotFoundError(f"{p} is missing; expected {LAYOUT}")
+        info_path = sd / "scene_gt_info.json"
+        rgb_dir = "rgb" if (sd / "rgb").is_dir() else "gray" if (sd / "gray").is_dir() else None
+        if rgb_dir is None:
+            raise FileNotFoundError(f"{sd} has no rgb/ (or gray/) folder; expected {LAYOUT}")
+        exts = {}
+        for f in (sd / rgb_dir).iterdir():
+            if f.stem.isdigit() and f.suffix.lower() in (".png", ".jpg", ".jpeg", ".tif"):
+                exts[int(f.stem)] = f.suffix
+        scenes.append(
+            SceneData(
+                split=split,
+                scene_id=int(sd.name),
+                path=sd,
+                gt=bop_io.load_scene_gt(gt_path),
+                info=bop_io.load_scene_gt_info(info_path) if info_path.is_file() else None,
+                camera=bop_io.load_scene_camera(cam_path),
+                rgb_dir=rgb_dir,
+                rgb_ext=exts,
+                has_depth=(sd / "depth").is_dir(),
+                has_masks=(sd / "mask_visib").is_dir(),
+            )
+        )
+    if not scenes:
+        raise FileNotFoundError(f"{d} holds no scene folders (000000, 000001, ...); expected {LAYOUT}")
+    return scenes
+
+
+def _pose4(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def _rot_angle_deg(R: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
+
+
+def relative_motion(
+    scene: SceneData, src: int, dst: int, rot_tol_deg: float = 2.0, trans_tol: float = 0.01
+) -> np.ndarray | None:
+    """``(4, 4)`` camera motion from view ``src`` to view ``dst`` of a static scene, or ``None``.
+
+    From the world-to-camera poses when both views have them; else from every object seen in
+    both (``T_dst_m2c T_src_m2c^-1``), which must agree within the tolerances.
+    """
+    cs, cd = scene.camera[src], scene.camera[dst]
+    if "R_w2c" in cs and "R_w2c" in cd:
+        return _pose4(cd["R_w2c"], cd["t_w2c"]) @ np.linalg.inv(_pose4(cs["R_w2c"], cs["t_w2c"]))
+    by_obj_s = {}
+    for g in scene.gt.get(src, []):
+        by_obj_s.setdefault(g["obj_id"], []).append(g)
+    ests = []
+    for g in scene.gt.get(dst, []):
+        same = by_obj_s.get(g["obj_id"], [])
+        if len(same) == 1:  # ambiguous with several instances of one object
+            ests.append(_pose4(g["R"], g["t"]) @ np.linalg.inv(_pose4(same[0]["R"], same[0]["t"])))
+    if not ests:
+        return None
+    ref = ests[0]
+    for T in ests[1:]:
+        if _rot_angle_deg(T[:3, :3] @ ref[:3, :3].T) > rot_tol_deg or np.linalg.norm(T[:3, 3] - ref[:3, 3]) > trans_tol:
+            return None
+    return ref
+
+
+# ----------------------------------------------------------------------- augmentation
+@dataclass
+class Augment:
+    """Training-only photometric augmentation (all probabilities / strengths configurable).
+
+    Attributes:
+        color_prob: chance of a colour jitter: brightness x U(1 -+ brightness), contrast
+            x U(1 -+ contrast), saturation x U(1 -+ saturation).
+        blur_prob: chance of a Gaussian blur with sigma ~ U(0.3, blur_sigma) pixels.
+        noise_prob: chance of additive Gaussian noise of std ~ U(0, noise_std).
+        bg_prob: chance of replacing the background (pixels outside every visible mask) with
+            random smooth colour noise; only where the split has masks.
+    """
+
+    color_prob: float = 0.8
+    brightness: float = 0.3
+    contrast: float = 0.3
+    saturation: float = 0.3
+    blur_prob: float = 0.3
+    blur_sigma: float = 1.5
+    noise_prob: float = 0.3
+    noise_std: float = 0.03
+    bg_prob: float = 0.3
+
+    def __call__(self, rgb: np.ndarray, fg: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
+        """``rgb (H, W, 3)`` float [0, 1]; ``fg (H, W)`` bool union of visible masks or ``None``."""
+        out = rgb
+        if fg is not None and rng.random() < self.bg_prob:
+            H, W = fg.shape
+            small = rng.uniform(0, 1, (max(H // 16, 2), max(W // 16, 2), 3)).astype(np.float32)
+            bg = cv2.resize(small, (W, H), interpolation=cv2.INTER_CUBIC).clip(0, 1)
+            out = np.where(fg[..., None], out, bg)
+        if rng.random() < self.color_prob:
+            b = rng.uniform(1 - self.brightness, 1 + self.brightness)
+            c = rng.uniform(1 - self.contrast, 1 + self.contrast)
+            s = rng.uniform(1 - self.saturation, 1 + self.saturation)
+            mean = out.mean()
+            out = (out - mean) * c + mean
+            gray = out.mean(-1, keepdims=True)
+            out = (gray + (out - gray) * s) * b
+        if rng.random() < self.blur_prob:
+            out = cv2.GaussianBlur(out.astype(np.float32), (0, 0), rng.uniform(0.3, self.blur_sigma))
+        if rng.random() < self.noise_prob:
+            out = out + rng.normal(0, rng.uniform(0, self.noise_std), out.shape)
+        return np.clip(out, 0, 1).astype(np.float32)
+
+
+# ------------------------------------------------------------- simulated hypotheses
+@dataclass
+class HypothesisSim:
+    """Keypoint hypotheses simulated from the GT pose (the sphere protocol on real poses).
+
+    ``num`` hypotheses per FPS keypoint: its projection plus Gaussian noise ``sigma`` px, a
+    ratio of them replaced by outliers uniform over the zoom-in box; ``sigma`` and the ratio
+    are drawn from the ranges in training and fixed at ``test_*`` otherwise. Features: the
+    camera-frame point from the GT depth at the hypothesis (0 where unknown) and its RGB.
+    """
+
+    num: int = 64
+    sigma: tuple[float, float] = (0.0, 8.0)
+    outlier_ratio: tuple[float, float] = (0.0, 0.2)
+    test_sigma: float = 4.0
+    test_outlier_ratio: float = 0.1
+
+    def __call__(self, kp2d: np.ndarray, center: np.ndarray, side: float, rgb: np.ndarray, depth: np.ndarray | None, K: np.ndarray, train: bool, rng: np.random.Generator) -> dict:
+        G, M = len(kp2d), int(self.num)
+        sigma = rng.uniform(*self.sigma) if train else self.test_sigma
+        ratio = rng.uniform(*self.outlier_ratio) if train else self.test_outlier_ratio
+        x2d = np.repeat(kp2d[:, None], M, 1) + rng.normal(0, 1, (G, M, 2)) * sigma
+        inlier = np.ones((G, M), bool)
+        n_out = int(round(ratio * M))
+        if n_out:
+            idx = np.argsort(rng.random((G, M)), 1)[:, :n_out]
+            np.put_along_axis(inlier, idx, False, 1)
+            x2d[~inlier] = center + rng.uniform(-side / 2, side / 2, (G * n_out, 2))
+        H, W = rgb.shape[:2]
+        uv = np.floor(x2d + 0.5).astype(np.int64)
+        inside = (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
+        uc, vc = uv[..., 0].clip(0, W - 1), uv[..., 1].clip(0, H - 1)
+        col = rgb[vc, uc] * inside[..., None]
+        xyz = np.zeros((G, M, 3))
+        if depth is not None:
+            z = depth[vc, uc] * inside
+            xyz = np.stack(((uc - K[0, 2]) / K[0, 0] * z, (vc - K[1, 2]) / K[1, 1] * z, z), -1)
+        return {"x2d": x2d, "inlier": inlier, "feat": np.concatenate((xyz, col), -1)}
+
+
+# ---------------------------------------------------------------------------- dataset
+def _read_image(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
+    img = cv2.imread(str(path), flags)
+    if img is None:
+        raise bop_io.BOPFormatError(f"{path}: missing or unreadable image")
+    return img
+
+
+class BOPDataset(Dataset):
+    """Images of some splits of a BOP dataset (see the module docstring).
+
+    Args:
+        root: dataset root.
+        splits: split folders to read (e.g. ``["train_pbr", "train_real"]`` or ``["test"]``).
+        registry: the dataset's objects.
+        train: training mode (dynamic zoom-in jitter, augmentation, shuffled neighbour choice).
+        targets: optional ``[(scene_id, im_id), ...]`` (test targets / keyframes) restricting
+            the images; instances of objects outside the registry are dropped.
+        crop_size: side of the RGB zoom-in crop (pixels).
+        out_size: side of the target maps (mask, depth, xyz, regions) in the crop.
+        pad_scale: crop side = pad_scale x the box's longer side.
+        scale_jitter, shift_jitter: dynamic zoom-in in training.
+        num_neighbours: other views of the same scene per image (0 = none).
+        neighbour_window: neighbours are chosen among the ``neighbour_window`` views closest
+            in im_id (video datasets) on each side.
+        min_visib_fract: instances less visible than this are skipped (and counted).
+        augment: an ``Augment`` for training, or ``None``.
+        xyz_maps: compute the xyz / region targets ("depth" from GT depth, "render" with the
+            renderer, "auto" = depth where the split has it, else render, "off").
+        hypotheses: ``HypothesisSim`` fields: simulated keypoint hypotheses per instance, so
+            PnP heads train and test on the dataset's poses before an extractor exists.
+        seed: base seed of the per-item random generators.
+    """
+
+    def __init__(
+        self,
+        root: str | Path,
+        splits: Sequence[str],
+        registry: ObjectRegistry,
+        train: bool = False,
+        targets: Sequence[tuple[int, int]] | None = None,
+        crop_size: int = 256,
+        out_size: int = 64,
+        pad_scale: float = 1.5,
+        scale_jitter: float = 0.25,
+        shift_jitter: float = 0.25,
+        num_neighbours: int = 2,
+        neighbour_window: int = 5,
+        min_visib_fract: float = 0.0,
+        augment: Augment | None = None,
+        xyz_maps: str = "auto",
+        hypotheses: dict | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.root = Path(root)
+        self.hypotheses = HypothesisSim(**(hypotheses or {}))
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"data.root={self.root} does not exist; expected a BOP dataset: {LAYOUT}")
+        if xyz_maps not in ("auto", "depth", "render", "off"):
+            raise ValueError(f"data.xyz_maps must be auto|depth|render|off, got {xyz_maps!r}")
+        self.registry, self.train = registry, train
+        self.crop_size, self.out_size, self.pad_scale = int(crop_size), int(out_size), float(pad_scale)
+        self.scale_jitter, self.shift_jitter = scale_jitter, shift_jitter
+        self.num_neighbours, self.neighbour_window = int(num_neighbours), int(neighbour_window)
+        self.min_visib_fract, self.augment, self.xyz_maps, self.seed = float(min_visib_fract), augment, xyz_maps, int(seed)
+        self.scenes = [s for split in splits for s in scan_split(self.root, split)]
+        want = None if targets is None else {(int(a), int(b)) for a, b in targets}
+        self.items: list[tuple[int, int]] = []  # (scene index, im_id)
+        self.skipped_instances = 0
+        self.unknown_objects: set[int] = set()
+        for si, sc in enumerate(self.scenes):
+            for im_id in sorted(sc.gt):
+                if want is not None and (sc.scene_id, im_id) not in want:
+                    continue
+                if im_id not in sc.camera:
+                    raise bop_io.BOPFormatError(f"{sc.path / 'scene_camera.json'}: no entry for image {im_id} of scene_gt.json")
+                if im_id not in sc.rgb_ext:
+                    raise bop_io.BOPFormatError(f"{sc.path / sc.rgb_dir}: image {im_id:06d} of scene_gt.json is missing")
+                if self._instances(sc, im_id, count=True):
+                    self.items.append((si, im_id))
+        if self.skipped_instances:
+            log.info("%s %s: skipped %d instances with no visible pixels", self.root.name, list(splits), self.skipped_instances)
+        if self.unknown_objects:
+            log.info("%s: instances of objects %s outside the registry are ignored", self.root.name, sorted(self.unknown_objects))
+        self._renderer = None
+
+    def __len__(self) -> int:
+        return len(self.items)
+
+    # ------------------------------------------------------------------ helpers
+    def _instances(self, sc: SceneData, im_id: int, count: bool = False) -> list[int]:
+        """gt ids of the usable instances of an image (known object, visible)."""
+        keep = []
+        infos = sc.info.get(im_id) if sc.info is not None else None
+        for gt_id, g in enumerate(sc.gt[im_id]):
+            if g["obj_id"] not in self.registry.objects:
+                if count:
+                    self.unknown_objects.add(g["obj_id"])
+                continue
+            if infos is not None:
+                inf = infos[gt_id]
+                if inf["px_count_visib"] <= 0 or inf["visib_fract"] < self.min_visib_fract or inf["bbox_visib"][2] <= 0:
+                    if count:
+                        self.skipped_instances += 1
+                    continue
+            keep.append(gt_id)
+        return keep
+
+    def _image_path(self, sc: SceneData, im_id: int) -> Path:
+        return sc.path / sc.rgb_dir / f"{im_id:06d}{sc.rgb_ext[im_id]}"
+
+    def _load_rgb(self, sc: SceneData, im_id: int) -> np.ndarray:
+        img = _read_image(self._image_path(sc, im_id))
+        return cv2.cvtColor(img, cv2.COLOR_BGR2RGB).astype(np.float32) / 255.0
+
+    def _load_depth(self, sc: SceneData, im_id: int) -> np.ndarray | None:
+        if not sc.has_depth:
+            return None
+        path = sc.path / "depth" / f"{im_id:06d}.png"
+        if not path.is_file():
+            return None
+        return bop_io.load_depth(path, sc.camera[im_id]["depth_scale"])
+
+    def _load_mask(self, sc: SceneData, im_id: int, gt_id: int) -> np.ndarray | None:
+        if not sc.has_masks:
+            return None
+        path = sc.path / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"
+        return _read_image(path, cv2.IMREAD_GRAYSCALE) > 127
+
+    def _bbox(self, sc: SceneData, im_id: int, gt_id: int, K: np.ndarray, size: tuple[int, int]) -> np.ndarray | None:
+        """``(x, y, w, h)``: ``bbox_visib`` if annotated, else the projected model points' box."""
+        if sc.info is not None:
+            return np.asarray(sc.info[im_id][gt_id]["bbox_visib"], dtype=np.float64)
+        g = sc.gt[im_id][gt_id]
+        pts = self.registry[g["obj_id"]].points.numpy().astype(np.float64) @ g["R"].T + g["t"]
+        if (pts[:, 2] <= 0).any():
+            return None
+        uv = pts[:, :2] / pts[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
+        lo = np.maximum(uv.min(0), 0)
+        hi = np.minimum(uv.max(0), [size[0] - 1, size[1] - 1])
+        if (hi <= lo).any():
+            return None
+        return np.array([lo[0], lo[1], hi[0] - lo[0] + 1, hi[1] - lo[1] + 1])
+
+    def _neighbours(self, sc: SceneData, im_id: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
+        if self.num_neighbours <= 0:
+            return []
+        others = sorted((abs(j - im_id), j) for j in sc.gt if j != im_id and j in sc.rgb_ext)
+        cands = [j for _, j in others[: 2 * self.neighbour_window]]
+        if self.train:
+            rng.shuffle(cands)
+        out = []
+        for j in cands:
+            T = relative_motion(sc, im_id, j)
+            if T is not None:
+                out.append((j, T))
+            if len(out) == self.num_neighbours:
+                break
+        return out
+
+    def _render_xyz(self, obj_id: int, R: np.ndarray, t: np.ndarray, K: np.ndarray, size: int) -> np.ndarray:
+        from .render import Mesh, make_renderer
+
+        if self._renderer is None:
+            self._renderer = make_renderer("auto")
+        mesh = self.registry.mesh(obj_id)
+        out = self._renderer.render([Mesh(mesh.vertices, mesh.faces, np.zeros_like(mesh.vertices))], [(R, t)], K, (size, size))
+        return np.where((out.inst == 0)[..., None], out.xyz, 0.0)
+
+    # ------------------------------------------------------------------ item
+    def __getitem__(self, idx: int) -> dict[str, Any]:
+        si, im_id = self.items[idx]
+        sc = self.scenes[si]
+        rng = np.random.default_rng([self.seed, si, im_id, int(torch.initial_seed() % (2**31)) if self.train else 0])
+        cam = sc.camera[im_id]
+        K = cam["K"]
+        rgb = self._load_rgb(sc, im_id)
+        H, W = rgb.shape[:2]
+        depth = self._load_depth(sc, im_id)
+        gt_ids = self._instances(sc, im_id)
+        masks = {g: self._load_mask(sc, im_id, g) for g in gt_ids}
+        if self.train and self.augment is not None:
+            fg = None
+            if sc.has_masks:
+                fg = np.zeros((H, W), bool)
+                for m in masks.values():
+                    fg |= m
+            rgb = self.augment(rgb, fg, rng)
+        inst = []
+        for gt_id in gt_ids:
+            g = sc.gt[im_id][gt_id]
+            bbox = self._bbox(sc, im_id, gt_id, K, (W, H))
+            if bbox is None:
+                continue
+            inst.append(self._instance(rgb, depth, masks[gt_id], K, g, gt_id, bbox, rng, sc.has_depth))
+        nbrs = self._neighbours(sc, im_id, rng)
+        return {
+            "rgb": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
+            "K": torch.as_tensor(K, dtype=torch.float32),
+            "depth": torch.from_numpy(depth[None]) if depth is not None else torch.zeros(1, H, W),
+            "has_depth": torch.tensor(depth is not None),
+            "scene_id": torch.tensor(sc.scene_id),
+            "im_id": torch.tensor(im_id),
+            "instances": inst,
+            "neighbours_rgb": torch.stack([torch.from_numpy(np.ascontiguousarray(self._load_rgb(sc, j).transpose(2, 0, 1))) for j, _ in nbrs])
+            if nbrs
+            else torch.zeros(0, 3, H, W),
+            "neighbours_T": torch.as_tensor(np.stack([T for _, T in nbrs]) if nbrs else np.zeros((0, 4, 4)), dtype=torch.float32),
+            "neighbours_im_id": torch.tensor([j for j, _ in nbrs], dtype=torch.long),
+            "_keypoints": {i: o.keypoints for i, o in self.registry.objects.items()},
+            "_out_size": self.out_size,
+        }
+
+    def _instance(self, rgb, depth, mask, K, g, gt_id, bbox, rng, split_has_depth) -> dict[str, torch.Tensor]:
+        obj = self.registry[g["obj_id"]]
+        R, t = g["R"], g["t"]
+        if self.train:
+            center, side = dynamic_zoom_in(bbox, rng, self.pad_scale, self.scale_jitter, self.shift_jitter)
+        else:
+            center, side = xywh_to_center_side(bbox, self.pad_scale)
+        A_in = crop_affine(center, side, self.crop_size)
+        A_out = crop_affine(center, side, self.out_size)
+        K_crop, K_out = A_in @ K, A_out @ K
+        rgb_crop = crop_image(rgb, A_in, self.crop_size)
+        out: dict[str, torch.Tensor] = {
+            "obj_id": torch.tensor(g["obj_id"]),
+            "gt_id": torch.tensor(gt_id),
+            "R": torch.as_tensor(R, dtype=torch.float32),
+            "t": torch.as_tensor(t, dtype=torch.float32),
+            "bbox": torch.as_tensor(bbox, dtype=torch.float32),
+            "roi_center": torch.as_tensor(center, dtype=torch.float32),
+            "roi_scale": torch.tensor(float(side), dtype=torch.float32),
+            "K_crop": torch.as_tensor(K_crop, dtype=torch.float32),
+            "K_out": torch.as_tensor(K_out, dtype=torch.float32),
+            "rgb_crop": torch.from_numpy(np.ascontiguousarray(rgb_crop.transpose(2, 0, 1))),
+        }
+        kp = obj.keypoints.numpy().astype(np.float64) @ R.T + t
+        out["kp2d"] = torch.as_tensor((kp @ K_crop.T)[:, :2] / (kp @ K_crop.T)[:, 2:], dtype=torch.float32)  # crop pixels
+        m_crop = crop_image(mask.astype(np.uint8), A_out, self.out_size, nearest=True) > 0 if mask is not None else None
+        d_crop = crop_image(depth, A_out, self.out_size, nearest=True) if depth is not None else None
+        out["mask_visib"] = torch.from_numpy(m_crop) if m_crop is not None else torch.zeros(self.out_size, self.out_size, dtype=torch.bool)
+        out["has_mask"] = torch.tensor(m_crop is not None)
+        out["depth_crop"] = torch.from_numpy(d_crop.astype(np.float32)) if d_crop is not None else torch.zeros(self.out_size, self.out_size)
+        xyz = np.zeros((self.out_size, self.out_size, 3), np.float32)
+        mode = self.xyz_maps
+        if mode == "auto":
+            mode = "depth" if (d_crop is not None and m_crop is not None) else "render"
+        if mode == "depth" and d_crop is not None and m_crop is not None:
+            vs, us = np.nonzero(m_crop & (d_crop > 0))
+            z = d_crop[vs, us].astype(np.float64)
+            rays = np.stack((us, vs, np.ones_like(us)), -1) @ np.linalg.inv(K_out).T
+            Xc = rays * z[:, None]
+            xyz[vs, us] = (Xc - t) @ R  # model frame: R^T (X - t)
+        elif mode == "render":
+            xyz = self._render_xyz(g["obj_id"], R, t, K_out, self.out_size).astype(np.float32)
+            if m_crop is not None:
+                xyz = xyz * m_crop[..., None]
+        out["xyz"] = torch.from_numpy(np.ascontiguousarray(xyz.transpose(2, 0, 1)))
+        valid = np.abs(xyz).sum(-1) > 0
+        regions = np.full((self.out_size, self.out_size), -1, dtype=np.int64)
+        if valid.any() and mode != "off":
+            centres = self.registry.regions[g["obj_id"]].numpy()
+            d2 = ((xyz[valid][:, None] - centres[None]) ** 2).sum(-1)
+            regions[valid] = d2.argmin(1)
+        out["regions"] = torch.from_numpy(regions)
+        G = self.registry.num_keypoints
+        kp_img = (kp @ K.T)[:G]
+        hyp = self.hypotheses(kp_img[:, :2] / kp_img[:, 2:], center, side, rgb, depth, K, self.train, rng)
+        out["hyp_x2d"] = torch.as_tensor(hyp["x2d"], dtype=torch.float32)
+        out["hyp_inlier"] = torch.from_numpy(hyp["inlier"])
+        out["hyp_feat"] = torch.as_tensor(hyp["feat"], dtype=torch.float32)
+        return out
+
+
+def collate_bop(samples: list[dict]) -> dict[str, Any]:
+    """Stack images; concatenate instances with ``inst_image`` (their image's batch index).
+
+    Neighbour views are padded to the batch's largest count with ``neighbours_valid``."""
+    sizes = {tuple(s["rgb"].shape) for s in samples}
+    if len(sizes) != 1:
+        raise ValueError(f"collate_bop: images of one batch must share a size, got {sorted(sizes)}")
+    out: dict[str, Any] = {k: torch.stack([s[k] for s in samples]) for k in ("rgb", "K", "depth", "has_depth", "scene_id", "im_id")}
+    insts = [(b, i) for b, s in enumerate(samples) for i in s["instances"]]
+    keys = list(insts[0][1]) if insts else []
+    out["inst"] = {k: torch.stack([i[k] for _, i in insts]) for k in keys}
+    out["inst_image"] = torch.tensor([b for b, _ in insts], dtype=torch.long)
+    S = max(s["neighbours_T"].shape[0] for s in samples)
+    B, _, H, W = out["rgb"].shape
+    nrgb = torch.zeros(B, S, 3, H, W)
+    nT = torch.eye(4).repeat(B, S, 1, 1)
+    nvalid = torch.zeros(B, S, dtype=torch.bool)
+    for b, s in enumerate(samples):
+        n = s["neighbours_T"].shape[0]
+        nrgb[b, :n], nT[b, :n], nvalid[b, :n] = s["neighbours_rgb"], s["neighbours_T"], True
+    out["neighbours_rgb"], out["neighbours_T"], out["neighbours_valid"] = nrgb, nT, nvalid
+    if insts:  # what PnPStage reads: the simulated hypotheses as Correspondences, GT poses
+        from dgecn.extractors.base import Correspondences
+
+        I = out["inst"]
+        x2d = I["hyp_x2d"]
+        n, G, M = x2d.shape[:3]
+        kp3d = torch.stack([samples[b]["_keypoints"][int(o)] for b, o in zip(out["inst_image"].tolist(), I["obj_id"])])[:, :G]
+        out["corr"] = Correspondences(
+            x2d=x2d,
+            x3d=kp3d[:, :, None].expand(n, G, M, 3).contiguous(),
+            weight=torch.ones(n, G, M),
+            valid=torch.ones(n, G, M, dtype=torch.bool),
+            K=out["K"][out["inst_image"]],
+            roi_center=I["roi_center"],
+            roi_scale=I["roi_scale"],
+            obj_id=I["obj_id"],
+            feat=I["hyp_feat"],
+            inlier=I["hyp_inlier"],
+            site_out_res=float(samples[0]["_out_size"]),
+        )
+        out["R_gt"], out["t_gt"] = I["R"], I["t"]
+        out["image"] = out["rgb"][out["inst_image"]]
+    return out
+
+
+# ------------------------------------------------------------------------ datamodule
+def _load_keyframes(path: Path) -> list[tuple[int, int]]:
+    """``SCENE/IMAGE`` lines (YCB-V's PoseCNN keyframe list, e.g. ``0048/000001``)."""
+    if not path.is_file():
+        raise FileNotFoundError(f"data.keyframes={path}: no such keyframe list (lines SCENE/IMAGE)")
+    out = []
+    for n, line in enumerate(path.read_text().splitlines(), 1):
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            a, b = line.split("/")
+            out.append((int(a), int(b)))
+        except ValueError as e:
+            raise bop_io.BOPFormatError(f"{path}:{n}: expected SCENE/IMAGE, got {line!r}") from e
+    return out
+
+
+class BOPDataModule(LightningDataModule):
+    """Lightning datamodule of a BOP dataset (``conf/data/{synth,lmo,ycbv}.yaml``).
+
+    Args:
+        dataset: a name for logs and tables (``lmo``, ``ycbv``, ``synth``, ...).
+        root: dataset root; for ``synth`` ``null`` = generated on first use under ``cache_dir``.
+        train_splits, val_split, test_split: split folders.
+        targets: test targets file relative to the root (BOP ``test_targets_bop19.json``) or
+            ``null`` (every annotated image of the test split).
+        keyframes: alternative: a keyframe list file (``SCENE/IMAGE`` lines).
+        obj_ids, symmetric, names: the objects and the ADD-S set.
+        num_keypoints, num_regions: FPS keypoints and surface regions of the registry.
+        synth: generator parameters (``SynthParams`` fields) when ``root`` is null.
+        cache_dir: where the synthetic dataset is cached.
+        depth_range: ``[min, max]`` metres of plausible depth (for depth networks).
+        augment: ``Augment`` fields, or ``null`` for none.
+        hypotheses: ``HypothesisSim`` fields (simulated keypoint hypotheses for PnP heads).
+        crop, loader and neighbour options: see ``BOPDataset``.
+    """
+
+    def __init__(
+        self,
+        dataset: str = "synth",
+        root: str | None = None,
+        train_splits: Sequence[str] = ("train_pbr",),
+        val_split: str | None = "test",
+        test_split: str = "test",
+        targets: str | None = "test_targets_bop19.json",
+        keyframes: str | None = None,
+        obj_ids: Sequence[int] | None = None,
+        symmetric: Sequence[int] | None = None,
+        names: dict | None = None,
+        num_keypoints: int = 8,
+        num_regions: int = 64,
+        synth: dict | None = None,
+        cache_dir: str = "data",
+        depth_range: Sequence[float] = (0.1, 3.0),
+        augment: dict | None = None,
+        crop_size: int = 256,
+        out_size: int = 64,
+        pad_scale: float = 1.5,
+        scale_jitter: float = 0.25,
+        shift_jitter: float = 0.25,
+        num_neighbours: int = 2,
+        min_visib_fract: float = 0.1,
+        xyz_maps: str = "auto",
+        hypotheses: dict | None = None,
+        batch_size: int = 8,
+        num_workers: int = 0,
+        seed: int = 0,
+    ) -> None:
+        super().__init__()
+        self.dataset = dataset
+        if root is None:
+            if dataset != "synth":
+                raise ValueError(f"data.root is required for dataset {dataset!r} (the folder holding models_eval/ and the splits)")
+            from .synth import SynthParams, ensure_dataset
+
+            root = str(ensure_dataset(cache_dir, SynthParams(**(synth or {}))))
+        self.root = Path(root)
+        if not self.root.is_dir():
+            raise FileNotFoundError(f"data.root={self.root} does not exist; expected a BOP dataset: {LAYOUT}")
+        self.registry = ObjectRegistry(
+            self.root, obj_ids, symmetric, {int(k): v for k, v in (names or {}).items()}, num_keypoints, num_regions
+        )
+        self.objects = self.registry.objects
+        self.train_splits, self.val_split, self.test_split = list(train_splits), val_split, test_split
+        self.targets, self.keyframes = targets, keyframes
+        self.depth_range = tuple(float(x) for x in depth_range)
+        self.augment = Augment(**augment) if augment else None
+        self.ds_kwargs = dict(
+            crop_size=crop_size, out_size=out_size, pad_scale=pad_scale, scale_jitter=scale_jitter, shift_jitter=shift_jitter,
+            num_neighbours=num_neighbours, xyz_maps=xyz_maps, hypotheses=hypotheses, seed=seed,
+        )
+        self.min_visib_fract = min_visib_fract
+        self.batch_size, self.num_workers = int(batch_size), int(num_workers)
+        self.test_conditions = [{"split": test_split}]
+
+    def _test_images(self) -> list[tuple[int, int]] | None:
+        if self.keyframes:
+            return _load_keyframes(self.root / self.keyframes if not Path(self.keyframes).is_absolute() else Path(self.keyframes))
+        if self.targets:
+            path = self.root / self.targets
+            if not path.is_file():
+                raise FileNotFoundError(f"data.targets={self.targets}: {path} not found (set data.targets=null to test on every image)")
+            return sorted({(t["scene_id"], t["im_id"]) for t in bop_io.load_test_targets(path)})
+        return None
+
+    def setup(self, stage: str | None = None) -> None:
+        reg = self.registry
+        if stage in (None, "fit"):
+            self.train_set = BOPDataset(self.root, self.train_splits, reg, train=True, augment=self.augment, min_visib_fract=self.min_visib_fract, **self.ds_kwargs)
+            if self.val_split:
+                self.val_set = BOPDataset(self.root, [self.val_split], reg, targets=self._test_images() if self.val_split == self.test_split else None, **self.ds_kwargs)
+        if stage in (None, "test", "validate"):
+            self.test_set = BOPDataset(self.root, [self.test_split], reg, targets=self._test_images(), **self.ds_kwargs)
+
+    def _loader(self, ds: Dataset, shuffle: bool) -> DataLoader:
+        return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers, collate_fn=collate_bop, persistent_workers=self.num_workers > 0)
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_set, True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_set, False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader(self.test_set, False)
