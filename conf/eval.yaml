@@ -1,7 +1,7 @@
 # python eval.py [group=option ...] ckpt_path=... (ckpt_path is optional for heads without weights)
 defaults:
   - _self_
-  - data: sphere
+  - data: synth
   - pnp: ransac_epnp
   - model: pnp_stage
   - trainer: default

@@ -1,8 +1,8 @@
 # python train.py [group=option ...] [key=value ...]
 defaults:
   - _self_
-  - data: sphere
-  - pnp: pointnet
+  - data: synth
+  - pnp: dgpnp
   - model: pnp_stage
   - trainer: default
   - logger: tensorboard

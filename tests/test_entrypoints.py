@@ -10,6 +10,7 @@ from dgecn.run import evaluate, train
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
+    "data=sphere",
     "data.num_train=16",
     "data.num_val=8",
     "data.num_test=8",

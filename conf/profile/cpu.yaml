@@ -4,7 +4,7 @@
 # samples (a fair comparison), a short one-cycle-like schedule with a larger lr, and 300 test
 # samples per (sigma, outlier ratio) instead of 2000.
 data:
-  num_train: 12000
+  num_train: 16000
   num_val: 200
   num_test: 300
   batch_size: 32

@@ -119,7 +119,8 @@ def masked_pool(f: torch.Tensor, valid: torch.Tensor, dim: int, weight: torch.Te
 class DGPnP(PnPHead):
     """Dynamic Graph PnP.
 
-    Per-hypothesis input: RoI-normalised 2D position (2), confidence (1), and from
+    Per-hypothesis input: RoI-normalised 2D position (2), confidence (1), the log mean distance
+    to its 2D graph neighbours (1, a local density: outliers are isolated), and from
     ``Correspondences.feat``: the camera-frame 3D point from depth (3, metres, with a
     "depth known" flag) and RGB (3). ``use_depth=False`` drops the 3D point (the paper's depth
     ablation); ``use_rgb=False`` drops the colour; without ``feat`` both must be off.
@@ -161,11 +162,16 @@ class DGPnP(PnPHead):
             raise ValueError("pnp.edge_dims needs at least one EdgeConv layer")
         self.k, self.bandwidth, self.dynamic = k, bandwidth, dynamic
         self.use_depth, self.use_rgb = use_depth, use_rgb
-        in_dim = 3 + (4 if use_depth else 0) + (3 if use_rgb else 0)
+        in_dim = 4 + (4 if use_depth else 0) + (3 if use_rgb else 0)
         dims = [in_dim, *edge_dims]
         self.edge_convs = nn.ModuleList(EdgeConv(a, b, aggr) for a, b in zip(dims[:-1], dims[1:]))
         self.embed = mlp([sum(edge_dims), emb_dim], norm=True)
-        self.attention = nn.Linear(emb_dim, 1)  # weights of the cluster's mean pool
+        # weights of the cluster's mean pool: a learned score minus gain x log neighbour distance,
+        # so isolated hypotheses (outliers) start with ~exp(-3 * 2.4) of an inlier's weight
+        self.attention = nn.Linear(emb_dim, 1)
+        nn.init.zeros_(self.attention.weight)
+        nn.init.zeros_(self.attention.bias)
+        self.density_gain = nn.Parameter(torch.tensor(3.0))
         # cluster code from [max, attention-mean of the embedding, attention-mean of the inputs]
         self.keypoint = mlp([2 * emb_dim + in_dim, keypoint_dim], norm=True)
         # (code outer [c / rho, 1]) pooled over keypoints (max + mean), plus log rho
@@ -207,9 +213,14 @@ class DGPnP(PnPHead):
         pos = corr.normalized_x2d().reshape(N * G, M, 2)
         f = self.point_features(corr).reshape(N * G, M, -1)
         f = f * valid[..., None]  # padded entries may hold anything
-        f_in = f
         idx, ok = knn_graph(pos, valid, self.k)
         lam = edge_weights(pos, idx, ok, self.bandwidth)
+        # local density of the cluster around each hypothesis (outliers are isolated): the log
+        # mean distance to its graph neighbours, in RoI units
+        d_nb = (_gather(pos, idx) - pos[:, :, None]).norm(dim=-1)
+        density = torch.log((d_nb * ok).sum(-1, keepdim=True) / ok.sum(-1, keepdim=True).clamp_min(1) + 1e-3)
+        f = torch.cat((f, density * valid[..., None]), -1)
+        f_in = f
         outs = []
         for layer_i, conv in enumerate(self.edge_convs):
             if layer_i > 0 and self.dynamic:
@@ -218,7 +229,7 @@ class DGPnP(PnPHead):
             f = conv(f, idx, lam)
             outs.append(f)
         e = self.embed(torch.cat(outs, -1))  # (N*G, M, E)
-        score = self.attention(e)[..., 0].masked_fill(~valid, float("-inf"))
+        score = (self.attention(e)[..., 0] - self.density_gain * density[..., 0]).masked_fill(~valid, float("-inf"))
         attn = torch.softmax(score, dim=1).nan_to_num(0.0) * corr.weight.reshape(N * G, M)  # empty clusters -> 0
         attn = attn / attn.sum(1, keepdim=True).clamp_min(1e-12)
         mx, _ = masked_pool(e, valid, dim=1).chunk(2, dim=-1)
