@@ -321,3 +321,15 @@ def test_every_head_config_shares_the_interface(name):
     if head.differentiable and head.has_weights:
         point_matching_loss(est.R, est.t, b["R_gt"], b["t_gt"], KP.expand(2, 8, 3)).mean().backward()
         assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in head.parameters())
+
+
+def test_dgpnp_passes_finite_gradients_to_the_extractor():
+    """Gradients reach the hypotheses (an extractor in front trains through DG-PnP)."""
+    torch.manual_seed(0)
+    b = batch(sigma=0.0, ratio=0.0)  # exact duplicates: zero distances inside each cluster
+    x2d = b["corr"].x2d.clone().requires_grad_(True)
+    w = b["corr"].weight.clone().requires_grad_(True)
+    est = DGPnP(**SMALL_DG)(replace(b["corr"], x2d=x2d, weight=w))
+    point_matching_loss(est.R, est.t, b["R_gt"], b["t_gt"], KP.expand(4, 8, 3)).mean().backward()
+    assert torch.isfinite(x2d.grad).all() and x2d.grad.abs().sum() > 0
+    assert torch.isfinite(w.grad).all()

@@ -46,22 +46,27 @@ def knn_graph(x: torch.Tensor, valid: torch.Tensor, k: int) -> tuple[torch.Tenso
     k = min(k, x.shape[1])
     d = torch.cdist(x, x)  # (B, M, M)
     d = d.masked_fill(~valid[:, None, :], _FAR)
-    idx = d.topk(k, dim=-1, largest=False).indices
+    idx = d.topk(k, dim=-1, largest=False, sorted=False).indices
     ok = torch.gather(valid, 1, idx.flatten(1)).view_as(idx) & valid[..., None]
     return idx, ok
 
 
 def _gather(x: torch.Tensor, idx: torch.Tensor) -> torch.Tensor:
-    """``x (B, M, C)``, ``idx (B, M, k)`` -> ``(B, M, k, C)``."""
+    """``x (B, M, C)``, ``idx (B, M, k)`` -> ``(B, M, k, C)`` (rows of each set's own points)."""
     B, M, k = idx.shape
-    return torch.gather(x, 1, idx.reshape(B, M * k, 1).expand(-1, -1, x.shape[-1])).view(B, M, k, -1)
+    flat = (idx + torch.arange(B, device=idx.device).view(B, 1, 1) * x.shape[1]).reshape(-1)
+    return x.reshape(B * x.shape[1], -1).index_select(0, flat).view(B, M, k, -1)
 
 
-def edge_weights(pos: torch.Tensor, idx: torch.Tensor, ok: torch.Tensor, bandwidth: float) -> torch.Tensor:
+def edge_weights(
+    pos: torch.Tensor, idx: torch.Tensor, ok: torch.Tensor, bandwidth: float, d2: torch.Tensor | None = None
+) -> torch.Tensor:
     """``lambda_ij = exp(-|p_i - p_j|^2 / (2 h^2))`` over each point's neighbours, normalised to
     sum to 1 (0 on ``~ok`` slots). ``pos (B, M, 2)`` RoI-normalised 2D positions; ``h`` in
-    the same units. Returns ``(B, M, k)``."""
-    d2 = (_gather(pos, idx) - pos[:, :, None]).square().sum(-1)
+    the same units; ``d2 (B, M, k)`` the squared neighbour distances if already known.
+    Returns ``(B, M, k)``."""
+    if d2 is None:
+        d2 = (_gather(pos, idx) - pos[:, :, None]).square().sum(-1)
     w = torch.exp(-d2 / (2.0 * bandwidth**2)) * ok
     return w / w.sum(-1, keepdim=True).clamp_min(1e-12)
 
@@ -214,10 +219,11 @@ class DGPnP(PnPHead):
         f = self.point_features(corr).reshape(N * G, M, -1)
         f = f * valid[..., None]  # padded entries may hold anything
         idx, ok = knn_graph(pos, valid, self.k)
-        lam = edge_weights(pos, idx, ok, self.bandwidth)
+        d2_nb = (_gather(pos, idx) - pos[:, :, None]).square().sum(-1)
+        lam = edge_weights(pos, idx, ok, self.bandwidth, d2_nb)
         # local density of the cluster around each hypothesis (outliers are isolated): the log
         # mean distance to its graph neighbours, in RoI units
-        d_nb = (_gather(pos, idx) - pos[:, :, None]).norm(dim=-1)
+        d_nb = d2_nb.clamp_min(1e-12).sqrt()  # (a safe gradient at the point itself)
         density = torch.log((d_nb * ok).sum(-1, keepdim=True) / ok.sum(-1, keepdim=True).clamp_min(1) + 1e-3)
         f = torch.cat((f, density * valid[..., None]), -1)
         f_in = f
