@@ -133,7 +133,7 @@ def test_bad_data_option_names_the_field(tmp_path):
 def test_ddp_on_two_cpu_processes_syncs_the_test_metrics(tmp_path):
     p = run_cli(
         "train.py", "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.sync_batchnorm=false",
-        "debug=limit", "trainer.max_epochs=1", *[o for o in TINY if not o.startswith("trainer=")],
+        "pnp=pointnet", "debug=limit", "trainer.max_epochs=1", *[o for o in TINY if not o.startswith("trainer=")],
         "data.test_sigmas=[0]", "pnp.hidden=16", f"hydra.run.dir={tmp_path}",
     )
     assert p.returncode == 0, p.stderr[-3000:]

@@ -70,7 +70,8 @@ def test_pointnet_shapes_valid_rotation_and_order_invariance():
     # padding with invalid hypotheses changes nothing
     pad = lambda x, v: torch.cat((x, torch.full_like(x[:, :, :10], v)), dim=2)  # noqa: E731
     padded = Correspondences(**{**corr.__dict__, "x2d": pad(corr.x2d, 1e4), "x3d": pad(corr.x3d, 9.0), "weight": pad(corr.weight, 1.0),
-                                "valid": pad(corr.valid, False), "feat": pad(corr.feat, 0.0)})
+                                "valid": pad(corr.valid, False), "feat": pad(corr.feat, 0.0),
+                                "inlier": pad(corr.inlier, False)})
     est3 = head(padded)
     assert torch.allclose(est.t, est3.t, atol=1e-5)
     # a keypoint group with no valid hypothesis still gives a finite pose
