@@ -28,10 +28,11 @@ __all__ = ["SweepTableWriter", "collect_runs", "fig5_rows", "write_fig5", "TABLE
 
 FIG5_COLUMNS = ["head", "outlier_ratio", "sigma", "add_mean", "add_recall_0.1d", "rep_recall_5px", "n"]
 # the paper's order of the heads (then anything else, sorted)
-HEAD_ORDER = ["oracle", "ransac_epnp", "pointnet", "patch", "bpnp", "dgpnp"]
+HEAD_ORDER = ["oracle", "ransac_epnp", "ransac_epnp_opencv", "pointnet", "patch", "bpnp", "dgpnp"]
 HEAD_LABELS = {
     "oracle": "Oracle (PnP on true inliers)",
     "ransac_epnp": "RANSAC-EPnP",
+    "ransac_epnp_opencv": "RANSAC-EPnP (OpenCV defaults)",
     "pointnet": "PointNet-like PnP",
     "patch": "Patch-PnP",
     "bpnp": "BPnP",

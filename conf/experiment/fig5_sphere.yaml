@@ -14,7 +14,7 @@ callbacks:
 hydra:
   sweeper:
     params:
-      pnp: oracle,ransac_epnp,bpnp,pointnet,patch,dgpnp
+      pnp: oracle,ransac_epnp,ransac_epnp_opencv,bpnp,pointnet,patch,dgpnp
   callbacks:
     fig5_table:
       _target_: callbacks.sweep_tables.SweepTableWriter
