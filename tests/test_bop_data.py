@@ -107,6 +107,15 @@ def test_crop_targets_agree_with_the_renderer(root):
         kp3d = ds.registry[int(inst["obj_id"])].keypoints.double().numpy() @ R.T + t
         uv_out = (kp3d @ K_out.T)[:, :2] / (kp3d @ K_out.T)[:, 2:]
         assert np.allclose(inst["kp2d"].double().numpy() * 64 / 256, uv_out, atol=1e-3)
+        # a visible surface keypoint is what the renderer sees at its projected pixel
+        px = 0.5 * (inst["roi_scale"].item() / 64) * float(t[2]) / K_out[0, 0] * 64 / inst["roi_scale"].item() * 2
+        for X_m, (u, v) in zip(ds.registry[int(inst["obj_id"])].keypoints.double().numpy()[:-1], uv_out[:-1]):
+            ui, vi = int(round(u)), int(round(v))
+            if 0 <= ui < 64 and 0 <= vi < 64 and m[vi, ui] and np.abs(rendered[vi, ui]).sum() > 0:
+                X_c = R @ X_m + t
+                z_seen = (R @ rendered[vi, ui] + t)[2]
+                if abs(X_c[2] - z_seen) < 2e-3:  # the keypoint is the surface seen there (not hidden, not at an edge)
+                    assert np.linalg.norm(rendered[vi, ui] - X_m) < 4 * px + 2e-3
         regions = inst["regions"].numpy()
         centres = ds.registry.regions[int(inst["obj_id"])].numpy()
         vs, us = np.nonzero(both)
