@@ -395,7 +395,9 @@ class BOPDataset(Dataset):
     def __getitem__(self, idx: int) -> dict[str, Any]:
         si, im_id = self.items[idx]
         sc = self.scenes[si]
-        rng = np.random.default_rng([self.seed, si, im_id, int(torch.initial_seed() % (2**31)) if self.train else 0])
+        # test: a fixed generator per image; training: fresh draws every epoch, reproducible
+        # under seed_everything (the draw advances torch's generator of this process / worker)
+        rng = np.random.default_rng([self.seed, si, im_id, int(torch.randint(0, 2**31 - 1, ()).item()) if self.train else 0])
         cam = sc.camera[im_id]
         K = cam["K"]
         rgb = self._load_rgb(sc, im_id)
