@@ -16,6 +16,7 @@ the call (``-1`` = background); ``xyz`` is the model-frame point (metres) seen a
 
 from __future__ import annotations
 
+import abc
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -84,14 +85,15 @@ def _near_far(meshes: Sequence[Mesh], poses: Sequence[tuple[np.ndarray, np.ndarr
     return near, far
 
 
-class Renderer:
+class Renderer(abc.ABC):
     """Interface: ``render(meshes, poses, K, size) -> RenderOutput``; ``poses[i] = (R, t)``
     model-to-camera (``t`` metres); ``size = (width, height)``."""
 
     name = "base"
 
+    @abc.abstractmethod
     def render(self, meshes: Sequence[Mesh], poses: Sequence[tuple[np.ndarray, np.ndarray]], K: np.ndarray, size: tuple[int, int]) -> RenderOutput:
-        raise NotImplementedError
+        """Render ``meshes`` at ``poses`` with intrinsics ``K`` into a ``size`` image."""
 
 
 class NumpyRenderer(Renderer):

@@ -19,3 +19,26 @@ def random_rotations(n: int, seed: int = 0, dtype=torch.float64) -> torch.Tensor
 
     g = torch.Generator().manual_seed(seed)
     return quaternion_to_matrix(torch.randn(n, 4, generator=g, dtype=dtype))
+
+
+def fit_fixed_batch(head, batch: dict, steps: int, lr: float) -> tuple[float, float]:
+    """Train ``head`` with Adam on one batch's pose loss (the cube keypoints); returns the
+    loss before and after ``steps`` steps."""
+    from datamodules.sphere import cube_keypoints
+    from dgecn.losses import point_matching_loss
+
+    kp = torch.as_tensor(cube_keypoints()).float()
+    n = batch["corr"].num_instances
+    opt = torch.optim.Adam(head.parameters(), lr=lr)
+
+    def loss_fn():
+        est = head(batch["corr"])
+        return point_matching_loss(est.R, est.t, batch["R_gt"], batch["t_gt"], kp.expand(n, -1, -1)).mean()
+
+    first = loss_fn().item()
+    for _ in range(steps):
+        opt.zero_grad()
+        loss = loss_fn()
+        loss.backward()
+        opt.step()
+    return first, loss.item()

@@ -8,6 +8,8 @@ from dgecn.metrics import add
 from dgecn.pnp import PointNetPnP, RansacEPnP
 from dgecn.pnp.base import PnPHead
 
+from .conftest import fit_fixed_batch
+
 KP = torch.as_tensor(cube_keypoints())
 
 
@@ -85,21 +87,8 @@ def test_pointnet_shapes_valid_rotation_and_order_invariance():
 
 def test_pointnet_learns_a_fixed_batch():
     torch.manual_seed(0)
-    head = PointNetPnP(hidden=64, fc=(128, 64))
-    b = batch(8, 2.0, 0.1, seed=3)
-    opt = torch.optim.Adam(head.parameters(), lr=2e-3)
-
-    def loss_fn():
-        est = head(b["corr"])
-        return point_matching_loss(est.R, est.t, b["R_gt"], b["t_gt"], KP.float().expand(8, 8, 3)).mean()
-
-    first = loss_fn().item()
-    for _ in range(150):
-        opt.zero_grad()
-        loss = loss_fn()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.3 * first
+    first, last = fit_fixed_batch(PointNetPnP(hidden=64, fc=(128, 64)), batch(8, 2.0, 0.1, seed=3), steps=150, lr=2e-3)
+    assert last < 0.3 * first
 
 
 def test_point_matching_loss_values_and_symmetry():

@@ -15,7 +15,7 @@ from dgecn.metrics import add
 from dgecn.pnp import BPnP, DGPnP, OraclePnP, PatchPnP, PnPHead, PoseEstimate, bpnp_solve, splat_hypotheses
 from dgecn.pnp.dgpnp import knn_graph
 
-from .conftest import ROOT
+from .conftest import ROOT, fit_fixed_batch
 
 KP = torch.as_tensor(cube_keypoints()).float()
 SMALL_DG = dict(k=6, edge_dims=(16, 16), emb_dim=32, keypoint_dim=16, fc=(32, 16))
@@ -44,7 +44,7 @@ def permute_groups(corr: Correspondences, perm: torch.Tensor) -> Correspondences
 
 def pad(corr: Correspondences, extra: int) -> Correspondences:
     """Append ``extra`` invalid hypotheses per group holding garbage values."""
-    N, G, M = corr.num_instances, corr.num_groups, corr.num_hypotheses
+    N, G = corr.num_instances, corr.num_groups
     g = torch.Generator().manual_seed(1)
     cat = lambda x, junk: torch.cat((x, junk), 2)  # noqa: E731
     return replace(
@@ -138,21 +138,8 @@ def test_dgpnp_depth_ablation_and_missing_features():
 @pytest.mark.parametrize("aggr", ["weighted", "max"])
 def test_dgpnp_learns_a_fixed_batch(aggr):
     torch.manual_seed(0)
-    head = DGPnP(**SMALL_DG, aggr=aggr)
-    b = batch(n=8, sigma=2.0, ratio=0.1, seed=3)
-    opt = torch.optim.Adam(head.parameters(), lr=3e-3)
-
-    def loss_fn():
-        est = head(b["corr"])
-        return point_matching_loss(est.R, est.t, b["R_gt"], b["t_gt"], KP.expand(8, 8, 3)).mean()
-
-    first = loss_fn().item()
-    for _ in range(120):
-        opt.zero_grad()
-        loss = loss_fn()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.3 * first
+    first, last = fit_fixed_batch(DGPnP(**SMALL_DG, aggr=aggr), batch(n=8, sigma=2.0, ratio=0.1, seed=3), steps=120, lr=3e-3)
+    assert last < 0.3 * first
 
 
 # ------------------------------------------------------------------ Patch-PnP
@@ -203,21 +190,8 @@ def test_patch_pnp_shapes_maps_input_and_errors():
 
 def test_patch_pnp_learns_a_fixed_batch():
     torch.manual_seed(0)
-    head = PatchPnP(size=32, channels=32, fc=(128, 64))
-    b = batch(n=8, sigma=2.0, ratio=0.1, seed=3)
-    opt = torch.optim.Adam(head.parameters(), lr=1e-3)
-
-    def loss_fn():
-        est = head(b["corr"])
-        return point_matching_loss(est.R, est.t, b["R_gt"], b["t_gt"], KP.expand(8, 8, 3)).mean()
-
-    first = loss_fn().item()
-    for _ in range(100):
-        opt.zero_grad()
-        loss = loss_fn()
-        loss.backward()
-        opt.step()
-    assert loss.item() < 0.3 * first
+    first, last = fit_fixed_batch(PatchPnP(size=32, channels=32, fc=(128, 64)), batch(n=8, sigma=2.0, ratio=0.1, seed=3), steps=100, lr=1e-3)
+    assert last < 0.3 * first
 
 
 # ------------------------------------------------------------------ BPnP

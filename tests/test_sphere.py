@@ -9,7 +9,6 @@ from datamodules.sphere import (
     SphereCamera,
     SphereDataModule,
     SphereDataset,
-    collate_correspondence_samples,
     cube_keypoints,
     render_sphere,
 )

@@ -93,7 +93,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         f"PnP latency on sphere test data (sigma={a.sigma:g} px, {a.outlier_ratio:.0%} outliers, "
         f"{corr.num_groups}x{corr.num_hypotheses} hypotheses, {torch.get_num_threads()} threads)"
     )
-    print(f"| head | batch 1 (ms) | batch 64 (ms / instance) | x RANSAC-EPnP (batch 1) | x RANSAC-EPnP (batch 64) |")
+    print("| head | batch 1 (ms) | batch 64 (ms / instance) | x RANSAC-EPnP (batch 1) | x RANSAC-EPnP (batch 64) |")
     print("|---|---|---|---|---|")
     for name, r in results.items():
         print(

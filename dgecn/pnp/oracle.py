@@ -14,6 +14,7 @@ import torch
 
 from ..extractors.base import Correspondences
 from .base import PnPHead, PoseEstimate
+from .ransac_epnp import checked_pose, solve_instances
 
 __all__ = ["OraclePnP", "solve_pnp_inliers"]
 
@@ -35,11 +36,7 @@ def solve_pnp_inliers(x3d: np.ndarray, x2d: np.ndarray, K: np.ndarray) -> tuple[
         rvec, tvec = cv2.solvePnPRefineLM(x3d, x2d, K, None, rvec, tvec)
     except cv2.error:
         return eye, zero, False
-    R, _ = cv2.Rodrigues(rvec)
-    t = tvec.reshape(3)
-    if not (np.isfinite(R).all() and np.isfinite(t).all()) or t[2] <= 0:
-        return eye, zero, False
-    return R, t, True
+    return checked_pose(rvec, tvec)
 
 
 class OraclePnP(PnPHead):
@@ -51,16 +48,7 @@ class OraclePnP(PnPHead):
     def forward(self, corr: Correspondences) -> PoseEstimate:
         if corr.inlier is None:
             raise ValueError(
-                "pnp=oracle needs the ground-truth inlier mask Correspondences.inlier, which only synthetic "
-                "benchmarks provide (data=sphere); this datamodule does not give it"
+                "pnp=oracle needs the ground-truth inlier mask Correspondences.inlier, which only simulated "
+                "hypotheses have (data=sphere, or the BOP datamodules' data.hypotheses); this batch has none"
             )
-        N = corr.num_instances
-        keep = (corr.inlier & corr.valid).cpu().numpy().reshape(N, -1)
-        x2d = corr.x2d.detach().double().cpu().numpy().reshape(N, -1, 2)
-        x3d = corr.x3d.detach().double().cpu().numpy().reshape(N, -1, 3)
-        K = corr.K.detach().double().cpu().numpy()
-        Rs, ts, oks = np.zeros((N, 3, 3)), np.zeros((N, 3)), np.zeros(N, dtype=bool)
-        for i in range(N):
-            Rs[i], ts[i], oks[i] = solve_pnp_inliers(x3d[i][keep[i]], x2d[i][keep[i]], K[i])
-        dev, dt = corr.x2d.device, corr.x2d.dtype
-        return PoseEstimate(R=torch.as_tensor(Rs, dtype=dt, device=dev), t=torch.as_tensor(ts, dtype=dt, device=dev), valid=torch.as_tensor(oks, device=dev))
+        return solve_instances(corr, corr.inlier & corr.valid, solve_pnp_inliers)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -11,7 +12,7 @@ import torch
 from ..extractors.base import Correspondences
 from .base import PnPHead, PoseEstimate
 
-__all__ = ["RansacEPnP", "RansacParams", "solve_ransac_epnp"]
+__all__ = ["RansacEPnP", "RansacParams", "checked_pose", "solve_instances", "solve_ransac_epnp"]
 
 
 @dataclass(frozen=True)
@@ -101,11 +102,35 @@ def solve_ransac_epnp(
                     rvec, tvec = cv2.solvePnPRefineLM(x3d[idx2], x2d[idx2], K, None, rvec, tvec)
     except cv2.error:
         return eye, zero, False
+    return checked_pose(rvec, tvec)
+
+
+def checked_pose(rvec: np.ndarray, tvec: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
+    """OpenCV ``rvec, tvec`` -> ``R (3, 3)``, ``t (3,)``, ok; non-finite or behind-camera poses
+    are failures (identity, zero, ``False``)."""
     R, _ = cv2.Rodrigues(rvec)
     t = tvec.reshape(3)
     if not (np.isfinite(R).all() and np.isfinite(t).all()) or t[2] <= 0:
-        return eye, zero, False
+        return np.eye(3), np.zeros(3), False
     return R, t, True
+
+
+def solve_instances(corr: Correspondences, keep: torch.Tensor, solver: Callable[[np.ndarray, np.ndarray, np.ndarray], tuple]) -> PoseEstimate:
+    """Run a NumPy per-instance solver ``solver(x3d (P,3), x2d (P,2), K) -> (R, t, ok)`` on the
+    hypotheses of each instance where ``keep (N, G, M)`` is true; returns the batch's poses."""
+    N = corr.num_instances
+    x2d = corr.x2d.detach().double().cpu().numpy().reshape(N, -1, 2)
+    x3d = corr.x3d.detach().double().cpu().numpy().reshape(N, -1, 3)
+    keep_np = keep.cpu().numpy().reshape(N, -1)
+    K = corr.K.detach().double().cpu().numpy()
+    Rs, ts, oks = np.zeros((N, 3, 3)), np.zeros((N, 3)), np.zeros(N, dtype=bool)
+    for i in range(N):
+        m = keep_np[i]
+        Rs[i], ts[i], oks[i] = solver(x3d[i][m], x2d[i][m], K[i])
+    dev, dt = corr.x2d.device, corr.x2d.dtype
+    return PoseEstimate(
+        R=torch.as_tensor(Rs, dtype=dt, device=dev), t=torch.as_tensor(ts, dtype=dt, device=dev), valid=torch.as_tensor(oks, device=dev)
+    )
 
 
 class RansacEPnP(PnPHead):
@@ -124,18 +149,5 @@ class RansacEPnP(PnPHead):
 
     @torch.no_grad()
     def forward(self, corr: Correspondences) -> PoseEstimate:
-        N = corr.num_instances
-        x2d = corr.x2d.detach().double().cpu().numpy().reshape(N, -1, 2)
-        x3d = corr.x3d.detach().double().cpu().numpy().reshape(N, -1, 3)
-        keep = (corr.valid & (corr.weight > self.min_weight)).cpu().numpy().reshape(N, -1)
-        K = corr.K.detach().double().cpu().numpy()
-        Rs, ts, oks = np.zeros((N, 3, 3)), np.zeros((N, 3)), np.zeros(N, dtype=bool)
-        for i in range(N):
-            m = keep[i]
-            Rs[i], ts[i], oks[i] = solve_ransac_epnp(x3d[i][m], x2d[i][m], K[i], self.params)
-        dev, dt = corr.x2d.device, corr.x2d.dtype
-        return PoseEstimate(
-            R=torch.as_tensor(Rs, dtype=dt, device=dev),
-            t=torch.as_tensor(ts, dtype=dt, device=dev),
-            valid=torch.as_tensor(oks, device=dev),
-        )
+        keep = corr.valid & (corr.weight > self.min_weight)
+        return solve_instances(corr, keep, lambda x3d, x2d, K: solve_ransac_epnp(x3d, x2d, K, self.params))
