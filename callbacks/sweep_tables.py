@@ -64,14 +64,16 @@ def collect_runs(sweep_dir: str | Path) -> list[dict[str, Any]]:
 
 
 def _head_key(head: str) -> tuple[int, str]:
-    return (HEAD_ORDER.index(head) if head in HEAD_ORDER else len(HEAD_ORDER), head)
+    base = head.split("[")[0]
+    return (HEAD_ORDER.index(base) if base in HEAD_ORDER else len(HEAD_ORDER), head)
 
 
 def fig5_rows(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per (head, outlier ratio, sigma) from the jobs' per-condition test metrics.
 
-    The head is the job's ``pnp`` config choice. Two jobs of the same head (e.g. a seed sweep)
-    are kept apart by their run directory's name appended to the head. ``add_mean`` is metres.
+    The head is the job's ``pnp`` config choice, with its ``pnp.*`` command-line overrides in
+    brackets (``dgpnp[use_depth=false]``); two jobs that still share a name (e.g. a seed sweep)
+    are kept apart by their run directory's name. ``add_mean`` is metres.
     """
     rows = []
     seen: dict[str, int] = {}
@@ -79,6 +81,9 @@ def fig5_rows(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         head = run.get("choices", {}).get("pnp")
         if head is None:
             raise ValueError(f"{run['run_dir']}/metrics.json has no choices.pnp: was it written by train.py/eval.py?")
+        variant = [o[len("pnp."):] for o in run.get("overrides", []) if o.startswith("pnp.")]
+        if variant:
+            head = f"{head}[{','.join(variant)}]"
         seen[head] = seen.get(head, 0) + 1
         name = head if seen[head] == 1 else f"{head}#{Path(run['run_dir']).name}"
         for c in run.get("per_condition", []):
@@ -101,7 +106,7 @@ def _markdown(rows: Sequence[dict[str, Any]]) -> str:
         out.append("|---|" + "---|" * len(sigmas))
         for h in heads:
             vals = {r["sigma"]: r["add_mean"] for r in sub if r["head"] == h}
-            label = HEAD_LABELS.get(h, h)
+            label = HEAD_LABELS.get(h, HEAD_LABELS.get(h.split("[")[0], h.split("[")[0]) + h[len(h.split("[")[0]):])
             out.append(f"| {label} | " + " | ".join(f"{1000 * vals[s]:.1f}" if s in vals else "–" for s in sigmas) + " |")
         out.append("")
     return "\n".join(out)
@@ -129,7 +134,8 @@ def write_fig5(rows: Sequence[dict[str, Any]], out_dir: str | Path) -> list[Path
         for h in sorted({r["head"] for r in sub}, key=lambda h: _head_key(h.split("#")[0]) + (h,)):
             pts = sorted((r["sigma"], 1000 * r["add_mean"]) for r in sub if r["head"] == h)
             style = "k--" if h == "oracle" else "-o"
-            ax.plot([p[0] for p in pts], [p[1] for p in pts], style, label=HEAD_LABELS.get(h, h), markersize=4)
+            label = HEAD_LABELS.get(h, HEAD_LABELS.get(h.split("[")[0], h.split("[")[0]) + h[len(h.split("[")[0]):])
+            ax.plot([p[0] for p in pts], [p[1] for p in pts], style, label=label, markersize=4)
         ax.set_title(f"{ratio:.0%} outliers")
         ax.set_xlabel("noise σ (px)")
         ax.set_ylabel("mean ADD error (mm)")

@@ -6,24 +6,26 @@ import pytest
 from callbacks.sweep_tables import SweepTableWriter, collect_runs, fig5_rows, write_tables
 
 
-def fake_job(root, num, head, add_by_sigma, ratio=0.3):
+def fake_job(root, num, head, add_by_sigma, ratio=0.3, overrides=()):
     d = root / str(num)
     d.mkdir(parents=True)
     rows = [
         {"sigma": s, "outlier_ratio": ratio, "add_mean": a, "add_recall_0.1d": 50.0, "rep_recall_5px": 40.0, "n": 10, "n_invalid": 0}
         for s, a in add_by_sigma.items()
     ]
-    (d / "metrics.json").write_text(json.dumps({"task_name": "fig5_sphere", "choices": {"pnp": head}, "per_condition": rows}))
+    payload = {"task_name": "fig5_sphere", "choices": {"pnp": head}, "overrides": list(overrides), "per_condition": rows}
+    (d / "metrics.json").write_text(json.dumps(payload))
 
 
 def test_fig5_rows_order_heads_and_keep_every_condition(tmp_path):
     fake_job(tmp_path, 0, "dgpnp", {0.0: 0.05, 9.0: 0.02})
     fake_job(tmp_path, 1, "ransac_epnp", {0.0: 0.0, 9.0: 0.03})
     fake_job(tmp_path, 2, "dgpnp", {0.0: 0.04, 9.0: 0.01})  # a second dgpnp job is kept apart
+    fake_job(tmp_path, 3, "dgpnp", {0.0: 0.2, 9.0: 0.3}, overrides=["pnp=dgpnp", "pnp.use_depth=false", "data.num_test=5"])
     rows = fig5_rows(collect_runs(tmp_path))
-    assert [r["head"] for r in rows] == ["ransac_epnp", "ransac_epnp", "dgpnp", "dgpnp", "dgpnp#2", "dgpnp#2"]
+    assert [r["head"] for r in rows] == ["ransac_epnp"] * 2 + ["dgpnp"] * 2 + ["dgpnp#2"] * 2 + ["dgpnp[use_depth=false]"] * 2
     assert [r["sigma"] for r in rows[:2]] == [0.0, 9.0]
-    assert rows[2]["add_mean"] == 0.05 and rows[-1]["add_mean"] == 0.01
+    assert rows[2]["add_mean"] == 0.05 and rows[5]["add_mean"] == 0.01 and rows[-1]["add_mean"] == 0.3
 
 
 def test_write_tables_writes_csv_markdown_and_plot(tmp_path):
