@@ -87,6 +87,8 @@ class PoseImageLogger(Callback):
     def _background(self, trainer: Trainer, batch: dict, i: int) -> np.ndarray:
         if "image" in batch:
             return batch["image"][i].detach().permute(1, 2, 0).float().cpu().numpy()
+        if "inst_image" in batch:  # BOP batches: instance i lives in image inst_image[i]
+            return batch["rgb"][batch["inst_image"][i]].detach().permute(1, 2, 0).float().cpu().numpy()
         dm = getattr(trainer, "datamodule", None)
         if dm is not None and hasattr(dm, "render_image"):
             return dm.render_image(batch["R_gt"][i], batch["t_gt"][i])

@@ -540,7 +540,6 @@ def collate_bop(samples: list[dict]) -> dict[str, Any]:
             site_out_res=float(samples[0]["_out_size"]),
         )
         out["R_gt"], out["t_gt"] = I["R"], I["t"]
-        out["image"] = out["rgb"][out["inst_image"]]
     return out
 
 

@@ -213,3 +213,15 @@ def test_data_synth_config_trains_a_head(root, tmp_path):
                                           f"paths.output_dir={tmp_path}", "data.batch_size=2", "data.hypotheses.num=16"])
     m = train(cfg)
     assert m["per_condition"][0]["split"] == "test" and m["per_condition"][0]["n"] > 0
+
+
+def test_pose_overlays_use_each_instance_image(root):
+    from callbacks.pose_images import PoseImageLogger
+
+    dm = BOPDataModule(root=str(root), batch_size=2, hypotheses={"num": 8})
+    dm.setup("test")
+    batch = next(iter(dm.test_dataloader()))
+    last = int(batch["inst_image"].shape[0]) - 1
+    bg = PoseImageLogger()._background(None, batch, last)
+    img = batch["rgb"][batch["inst_image"][last]].permute(1, 2, 0).numpy()
+    assert bg.shape == (120, 160, 3) and np.array_equal(bg, img)
