@@ -26,7 +26,7 @@ from ..extractors.base import Correspondences
 from .base import PnPHead, PoseEstimate, decode_allo6d_site
 from .pointnet import mlp
 
-__all__ = ["DGPnP", "EdgeConv", "knn_graph", "masked_pool"]
+__all__ = ["DGPnP", "EdgeConv", "knn_graph", "masked_max", "masked_pool"]
 
 _FAR = 1e12
 
@@ -99,6 +99,14 @@ class EdgeConv(nn.Module):
         return self.norm(out)
 
 
+def masked_max(f: torch.Tensor, valid: torch.Tensor, dim: int) -> torch.Tensor:
+    """Max of ``f (..., S, C)`` over ``dim`` where ``valid``; sets with no valid member give 0."""
+    if bool(valid.all()):
+        return f.max(dim).values
+    mx = f.masked_fill(~valid[..., None], float("-inf")).max(dim).values
+    return torch.where(torch.isfinite(mx), mx, torch.zeros_like(mx))
+
+
 def masked_pool(f: torch.Tensor, valid: torch.Tensor, dim: int, weight: torch.Tensor | None = None) -> torch.Tensor:
     """Max and (weighted) mean of ``f`` over ``dim`` where ``valid``, concatenated.
 
@@ -110,11 +118,7 @@ def masked_pool(f: torch.Tensor, valid: torch.Tensor, dim: int, weight: torch.Te
         ``(..., 2C)``; sets with no valid member pool to 0.
     """
     dim = dim % f.dim()
-    if bool(valid.all()):
-        mx = f.max(dim).values
-    else:
-        mx = f.masked_fill(~valid[..., None], float("-inf")).max(dim).values
-        mx = torch.where(torch.isfinite(mx), mx, torch.zeros_like(mx))
+    mx = masked_max(f, valid, dim)
     w = valid.to(f.dtype) if weight is None else weight.to(f.dtype) * valid
     w = w / w.sum(dim, keepdim=True).clamp_min(1e-12)
     mean = (f * w[..., None]).sum(dim)
@@ -238,7 +242,7 @@ class DGPnP(PnPHead):
         score = (self.attention(e)[..., 0] - self.density_gain * density[..., 0]).masked_fill(~valid, float("-inf"))
         attn = torch.softmax(score, dim=1).nan_to_num(0.0) * corr.weight.reshape(N * G, M)  # empty clusters -> 0
         attn = attn / attn.sum(1, keepdim=True).clamp_min(1e-12)
-        mx, _ = masked_pool(e, valid, dim=1).chunk(2, dim=-1)
+        mx = masked_max(e, valid, dim=1)
         centroid = torch.einsum("bm,bmc->bc", attn, f_in)  # (N*G, X) robust centroid of the inputs
         cluster = torch.cat((mx, torch.einsum("bm,bme->be", attn, e), centroid), -1)
         code = self.keypoint(cluster).view(N, G, -1)  # (N, G, D)
