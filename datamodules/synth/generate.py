@@ -40,9 +40,9 @@ COMPLETE = ".complete"
 class SynthParams:
     """Everything that determines the generated dataset (and so its cache key)."""
 
-    scenes: int = 8  # train_pbr scenes
-    test_scenes: int = 2
-    views: int = 6  # camera views per scene
+    scenes: int = 16  # train_pbr scenes
+    test_scenes: int = 3
+    views: int = 8  # camera views per scene
     width: int = 320
     height: int = 240
     focal: float = 360.0  # px
