@@ -6,7 +6,9 @@ import torch
 
 ROOT = Path(__file__).resolve().parents[1]
 os.environ.setdefault("DGECN_ROOT", str(ROOT))
-torch.set_num_threads(2)
+# two threads (CI's machine) unless the caller chose: `OMP_NUM_THREADS=1 pytest` must run the suite
+# on one thread, since a test may not depend on the thread count a BLAS kernel takes
+torch.set_num_threads(int(os.environ.get("OMP_NUM_THREADS", 2)))
 
 
 @pytest.fixture

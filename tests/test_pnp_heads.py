@@ -13,6 +13,7 @@ from dgecn.geometry import axis_angle_to_matrix, project, transform
 from dgecn.losses import point_matching_loss
 from dgecn.metrics import add
 from dgecn.pnp import BPnP, DGPnP, OraclePnP, PatchPnP, PnPHead, PoseEstimate, bpnp_solve, splat_hypotheses
+from dgecn.pnp.bpnp import _objective, levenberg_marquardt, reprojection_residuals
 from dgecn.pnp.dgpnp import knn_graph
 
 from .conftest import ROOT, fit_fixed_batch
@@ -205,26 +206,62 @@ def _pnp_problem(N=2, P=20, noise=1.0, seed=0):
     return x2d, x3d, w, K, y
 
 
+def test_lm_returns_a_stationary_point_whatever_the_summation_order():
+    """The solver converges to rounding, not to where a cost comparison stalled.
+
+    Permuting the points changes only the summation order (as another BLAS kernel or thread
+    count does); a stalled LM moved by ~3e-11 under it, enough to break finite differences.
+    """
+    x2d, x3d, w, K, y_true = _pnp_problem()
+    y = levenberg_marquardt(y_true + 0.01, x2d, x3d, w, K)
+    perm = torch.randperm(x2d.shape[1], generator=torch.Generator().manual_seed(3))
+    y_perm = levenberg_marquardt(y_true + 0.01, x2d[:, perm], x3d[:, perm], w[:, perm], K)
+    y_other_start = levenberg_marquardt(y_true - 0.02, x2d, x3d, w, K)
+    assert (y - y_perm).abs().max() < 1e-14
+    assert (y - y_other_start).abs().max() < 1e-14
+    yy = y.clone().requires_grad_()
+    grad = torch.autograd.grad(_objective(yy, x2d, x3d, w, K).sum(), yy)[0]
+    # per-term gradient magnitude: |w J^T r| summed over the points, ~1e4 here
+    J = torch.autograd.functional.jacobian(lambda v: reprojection_residuals(v, x2d, x3d, K).sum((0, 1)), y)  # (2, N, 6)
+    scale = (w.sum(1)[:, None] * J.abs().amax(0)).clamp_min(1.0)
+    assert (grad.abs() / scale).max() < 1e-12
+
+
 def test_bpnp_gradients_match_central_finite_differences():
-    """IFT gradients vs central differences of the solver in float64, relative error < 1e-4."""
+    """IFT gradients vs central differences of the solver in float64, relative error < 1e-5.
+
+    Measured (Intel Xeon, 1 and 2 threads): x2d 1e-9, w 5e-10, x3d 1.5e-7 (truncation: 1e-10 at
+    eps = 1e-6). The solver's own rounding enters a difference at ~1e-16 / eps = 1e-12.
+    """
     x2d, x3d, w, K, y_true = _pnp_problem()
     ok = torch.ones(2, dtype=torch.bool)
     inputs = {"x2d": x2d.requires_grad_(), "x3d": x3d.requires_grad_(), "w": w.requires_grad_()}
-    y = bpnp_solve(inputs["x2d"], inputs["x3d"], inputs["w"], K, y_true + 0.01, ok, 50)
+    y = bpnp_solve(inputs["x2d"], inputs["x3d"], inputs["w"], K, y_true + 0.01, ok)
     jac = [torch.autograd.grad(y[0, k], list(inputs.values()), retain_graph=True) for k in range(6)]
     eps = 1e-4
-    for n_i, (name, idx) in enumerate([("x2d", (0, 3, 1)), ("x3d", (0, 5, 2)), ("w", (0, 7)), ("x2d", (0, 11, 0))]):
+    for name, idx in [("x2d", (0, 3, 1)), ("x3d", (0, 5, 2)), ("w", (0, 7)), ("x2d", (0, 11, 0))]:
         n_i = list(inputs).index(name)
         fd = []
         for s in (1.0, -1.0):
             d = {k: v.detach().clone() for k, v in inputs.items()}
             d[name][idx] += s * eps
-            fd.append(bpnp_solve(d["x2d"], d["x3d"], d["w"], K, y.detach(), ok, 50)[0])
+            fd.append(bpnp_solve(d["x2d"], d["x3d"], d["w"], K, y.detach(), ok)[0])
         numeric = (fd[0] - fd[1]) / (2 * eps)
         analytic = torch.stack([jac[k][n_i][idx] for k in range(6)])
-        assert (numeric - analytic).abs().max() <= 1e-4 * analytic.abs().max(), name
+        assert (numeric - analytic).abs().max() <= 1e-5 * analytic.abs().max(), name
     # instance 1 does not depend on instance 0's points
     assert jac[0][0][1].abs().max() == 0
+
+
+def test_bpnp_solve_passes_gradcheck():
+    """Every input entry at once: x2d, x3d and the weights (no term of the weights is missed)."""
+    x2d, x3d, w, K, y_true = _pnp_problem(N=1, P=8)
+    ok = torch.ones(1, dtype=torch.bool)
+    assert torch.autograd.gradcheck(
+        lambda a, b, c: bpnp_solve(a, b, c, K, y_true, ok),
+        (x2d.requires_grad_(), x3d.requires_grad_(), w.requires_grad_()),
+        eps=1e-6, atol=1e-8, rtol=1e-5,
+    )
 
 
 def test_bpnp_head_recovers_the_pose_and_rejects_outliers():

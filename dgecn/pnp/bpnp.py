@@ -47,32 +47,63 @@ def _objective(y: torch.Tensor, x2d: torch.Tensor, x3d: torch.Tensor, w: torch.T
 
 
 def levenberg_marquardt(
-    y: torch.Tensor, x2d: torch.Tensor, x3d: torch.Tensor, w: torch.Tensor, K: torch.Tensor, iterations: int = 20, tol: float = 1e-12
+    y: torch.Tensor,
+    x2d: torch.Tensor,
+    x3d: torch.Tensor,
+    w: torch.Tensor,
+    K: torch.Tensor,
+    max_iterations: int = 50,
+    xtol: float = 1e-13,
 ) -> torch.Tensor:
-    """Batched weighted LM on the reprojection error (run it in float64). Returns ``(N, 6)``."""
+    """Batched weighted LM on the reprojection error, run to convergence (use float64).
+
+    Args:
+        y: ``(N, 6)`` initial poses (axis-angle radians, t metres); x2d ``(N, P, 2)`` pixels;
+            x3d ``(N, P, 3)`` metres; w ``(N, P)`` >= 0; K ``(N, 3, 3)``.
+        max_iterations: upper bound on the iterations (the loop stops once every instance has
+            converged).
+        xtol: an instance has converged when its Gauss-Newton step is below
+            ``xtol * (1 + |y|_inf)`` in every coordinate.
+
+    Returns:
+        ``(N, 6)`` the optimum, a stationary point of the objective to rounding (the implicit
+        function theorem in the backward pass assumes ``df/dy = 0``).
+
+    A step is accepted when the cost decreases or, near the optimum, when the decrease the
+    quadratic model predicts is below the cost's own rounding (``64 eps cost``): there a cost
+    comparison is noise, and rejecting on it stalls the iterate at a point that depends on the
+    summation order of the BLAS kernel (a finite difference of the solver then measures that
+    noise, not the gradient).
+    """
     lam = torch.full((y.shape[0], 1, 1), 1e-3, dtype=y.dtype, device=y.device)
     eye = torch.eye(6, dtype=y.dtype, device=y.device)
+    rounding = 64 * torch.finfo(y.dtype).eps
+    active = torch.ones(y.shape[0], dtype=torch.bool, device=y.device)
 
     def res_one(yi, x2, x3, Ki):
         return reprojection_residuals(yi[None], x2[None], x3[None], Ki[None])[0].reshape(-1)
 
     jac = torch.func.vmap(torch.func.jacfwd(res_one))
+    wr = w.repeat_interleave(2, dim=1)  # (N, 2P)
     cost = _objective(y, x2d, x3d, w, K)
-    for _ in range(iterations):
+    for _ in range(max_iterations):
         r = reprojection_residuals(y, x2d, x3d, K).reshape(y.shape[0], -1)  # (N, 2P)
         J = jac(y, x2d, x3d, K)  # (N, 2P, 6)
-        wr = w.repeat_interleave(2, dim=1)  # (N, 2P)
         JtW = J.transpose(1, 2) * wr[:, None]
         H = JtW @ J
         grad = (JtW @ r[..., None])[..., 0]
         step = torch.linalg.solve(H + lam * (H.diagonal(dim1=1, dim2=2)[..., None] * eye + 1e-12 * eye), -grad)
+        predicted = -((grad * step).sum(-1) + 0.5 * (step[:, None] @ H @ step[..., None])[:, 0, 0])
         y_new = y + step
         cost_new = _objective(y_new, x2d, x3d, w, K)
-        better = (cost_new <= cost) & torch.isfinite(cost_new)
+        unresolved = predicted.abs() <= rounding * cost.abs().clamp_min(torch.finfo(y.dtype).tiny)
+        better = active & torch.isfinite(cost_new) & ((cost_new <= cost) | unresolved)
         y = torch.where(better[:, None], y_new, y)
         cost = torch.where(better, cost_new, cost)
         lam = torch.where(better[:, None, None], lam * 0.1, lam * 10.0).clamp(1e-9, 1e9)
-        if bool((step.abs().amax(-1) < tol).all()):
+        small = step.abs().amax(-1) <= xtol * (1 + y.abs().amax(-1))
+        active = active & ~(better & small) & torch.isfinite(y).all(-1)
+        if not bool(active.any()):
             break
     return y
 
@@ -95,9 +126,11 @@ class _ImplicitPnP(torch.autograd.Function):
             f = _objective(y, xs[0], xs[1], xs[2], K.double()).sum()
             g = torch.autograd.grad(f, y, create_graph=True)[0]  # (N, 6)
             H = torch.stack([torch.autograd.grad(g[:, j].sum(), y, retain_graph=True)[0] for j in range(6)], 1)  # (N, 6, 6)
-            eye = torch.eye(6, dtype=H.dtype, device=H.device)
-            scale = H.diagonal(dim1=1, dim2=2).abs().amax(-1).clamp_min(1e-12)[:, None, None]
-            v = torch.linalg.solve((H + 1e-10 * scale * eye).transpose(1, 2), grad_y.double()[..., None])[..., 0]
+            # a ridge relative to each coordinate's own curvature (rotation and translation differ
+            # by ~100x): guards a singular H without biasing the gradient beyond ~1e-12
+            diag = H.diagonal(dim1=1, dim2=2).abs()
+            diag = diag.clamp_min(1e-12 * diag.amax(-1, keepdim=True)).clamp_min(1e-30)
+            v = torch.linalg.solve((H + torch.diag_embed(1e-12 * diag)).transpose(1, 2), grad_y.double()[..., None])[..., 0]
             v = torch.where(ok[:, None], v, torch.zeros_like(v))
             inputs = [x for x in xs if x.requires_grad]
             grads = torch.autograd.grad((g * v.detach()).sum(), inputs, allow_unused=True) if inputs else []
@@ -110,21 +143,28 @@ class _ImplicitPnP(torch.autograd.Function):
 
 
 def bpnp_solve(
-    x2d: torch.Tensor, x3d: torch.Tensor, w: torch.Tensor, K: torch.Tensor, y_init: torch.Tensor, ok: torch.Tensor, iterations: int = 20
+    x2d: torch.Tensor,
+    x3d: torch.Tensor,
+    w: torch.Tensor,
+    K: torch.Tensor,
+    y_init: torch.Tensor,
+    ok: torch.Tensor,
+    max_iterations: int = 50,
 ) -> torch.Tensor:
     """Differentiable weighted-PnP optimum from an initial pose.
 
     Args:
         x2d: ``(N, P, 2)`` pixels; x3d: ``(N, P, 3)`` metres; w: ``(N, P)`` >= 0 (0 = unused);
         K: ``(N, 3, 3)``; y_init: ``(N, 6)`` (axis-angle radians, t metres); ok: ``(N,)`` bool,
-        instances without a valid initialisation get no gradient.
+        instances without a valid initialisation get no gradient; max_iterations: LM bound
+        (it stops at convergence, see ``levenberg_marquardt``).
 
     Returns:
         ``(N, 6)`` the LM optimum (in the dtype of ``x2d``), differentiable in ``x2d``,
         ``x3d`` and ``w`` through the implicit function theorem.
     """
     with torch.no_grad():
-        y = levenberg_marquardt(y_init.double(), x2d.double(), x3d.double(), w.double(), K.double(), iterations)
+        y = levenberg_marquardt(y_init.double(), x2d.double(), x3d.double(), w.double(), K.double(), max_iterations)
     return _ImplicitPnP.apply(y.to(x2d.dtype), x2d, x3d, w, K, ok)
 
 
@@ -132,7 +172,8 @@ class BPnP(PnPHead):
     """BPnP head: OpenCV initialisation, exact LM optimum, implicit-function gradients.
 
     Args:
-        lm_iterations: LM iterations after the RANSAC initialisation.
+        lm_iterations: the most LM iterations after the RANSAC initialisation (LM stops when
+            converged, usually well before).
         gate_k: inliers = hypotheses whose residual under the initial pose is below
             ``max(min_threshold, gate_k * sigma)``, sigma estimated from the RANSAC inliers'
             median residual; 0 keeps every valid hypothesis (plain BPnP).
@@ -143,7 +184,7 @@ class BPnP(PnPHead):
 
     differentiable = True
 
-    def __init__(self, lm_iterations: int = 20, gate_k: float = 3.0, learn_weights: bool = False, hidden: int = 64, **ransac) -> None:
+    def __init__(self, lm_iterations: int = 50, gate_k: float = 3.0, learn_weights: bool = False, hidden: int = 64, **ransac) -> None:
         super().__init__()
         self.lm_iterations, self.gate_k = lm_iterations, gate_k
         self.ransac = RansacParams(**ransac)
