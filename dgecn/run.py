@@ -35,14 +35,18 @@ def _hydra_info() -> dict:
 
 
 def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
-    """Seed, then instantiate datamodule, PnP head, model, callbacks, loggers and trainer."""
+    """Seed, then instantiate datamodule, model, callbacks, loggers and trainer.
+
+    The model config nests its parts (``head: ${pnp}``, ``extractor: ${extractor}``), so
+    ``instantiate(cfg.model)`` builds them all; only the dataset's objects (data, not config)
+    are passed in here.
+    """
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     log.info("datamodule <%s>", cfg.data._target_)
     datamodule = instantiate(cfg.data)
-    log.info("pnp head <%s>", cfg.pnp._target_)
-    head = instantiate(cfg.pnp)
-    model = instantiate(cfg.model, head=head, objects=datamodule.objects)
+    log.info("model <%s>", cfg.model._target_)
+    model = instantiate(cfg.model, objects=datamodule.objects)
     trainer = instantiate(cfg.trainer, callbacks=_instantiate_group(cfg.get("callbacks")), logger=_instantiate_group(cfg.get("logger")) or False)
     return datamodule, model, trainer
 
@@ -62,18 +66,18 @@ def _scalar_metrics(trainer: L.Trainer, prefix: str) -> dict[str, float]:
 
 
 def train(cfg: DictConfig) -> dict:
-    """Fit (if the head has weights), test, write ``metrics.json``; returns the metrics dict."""
+    """Fit (if the model trains), test, write ``metrics.json``; returns the metrics dict."""
     datamodule, model, trainer = build(cfg)
     fit_metrics: dict[str, float] = {}
     ckpt_for_test = None
     if cfg.get("train", True):
-        if model.head.has_weights:
+        if model.trains:
             trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
             fit_metrics = _scalar_metrics(trainer, "val/") | _scalar_metrics(trainer, "train/")
             best = getattr(trainer.checkpoint_callback, "best_model_path", "") if trainer.checkpoint_callback else ""
             ckpt_for_test = best or None
         else:
-            log.info("pnp head %s has no trainable weights: skipping fit", type(model.head).__name__)
+            log.info("%s has nothing to train: skipping fit", type(model).__name__)
     test_summary: dict = {}
     if cfg.get("test", True):
         if ckpt_for_test:
@@ -93,13 +97,15 @@ def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict) -> None:
 
 
 def evaluate(cfg: DictConfig) -> dict:
-    """Test a head (from ``ckpt_path`` when it has weights), write ``metrics.json``."""
+    """Test a model (from ``ckpt_path`` when it trains), write ``metrics.json``."""
     datamodule, model, trainer = build(cfg)
     ckpt = cfg.get("ckpt_path")
-    if ckpt is None and model.head.has_weights:
+    if ckpt is None and model.trains:
+        choices = _hydra_info().get("choices", {})
+        what = ", ".join(f"{g}={choices[g]}" for g in ("model", "extractor", "pnp") if g in choices) or cfg.model._target_
         raise ValueError(
-            f"ckpt_path=... is required: pnp={_hydra_info().get('choices', {}).get('pnp', cfg.pnp._target_)} has trainable "
-            "weights (train it with train.py, then pass ckpt_path=<run dir>/checkpoints/last.ckpt)"
+            f"ckpt_path=... is required: {what} has trainable weights "
+            "(train it with train.py, then pass ckpt_path=<run dir>/checkpoints/last.ckpt)"
         )
     if ckpt is not None and not Path(ckpt).is_file():
         raise FileNotFoundError(f"ckpt_path={ckpt}: no such checkpoint file")

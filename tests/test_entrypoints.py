@@ -44,6 +44,22 @@ def test_train_fast_dev_run_writes_metrics(tmp_path):
     assert "train/loss" in m["fit"] and "val/add_mean" in m["fit"]
 
 
+@pytest.mark.parametrize(("pnp", "head", "trains"), [("ransac_epnp", "RansacEPnP", False), ("pointnet", "PointNetPnP", True), ("bpnp", "BPnP", False)])
+def test_the_model_config_builds_every_part_and_says_whether_it_trains(tmp_path, pnp, head, trains):
+    """``instantiate(cfg.model)`` builds the head from ``head: ${pnp}``; build() knows no parts."""
+    from hydra.utils import instantiate
+
+    from datamodules.sphere import SphereDataModule
+
+    cfg = cfg_for("train", tmp_path, [f"pnp={pnp}"])
+    model = instantiate(cfg.model, objects=SphereDataModule(num_train=1).objects)
+    assert type(model.head).__name__ == head and model.trains is trains
+    # a head option reaches the model through the interpolation
+    if pnp == "pointnet":
+        cfg = cfg_for("train", tmp_path, [f"pnp={pnp}", "pnp.hidden=24"])
+        assert instantiate(cfg.model, objects=SphereDataModule(num_train=1).objects).head.point_mlp[0].out_features == 24
+
+
 def test_eval_ransac_epnp_without_checkpoint(tmp_path):
     cfg = cfg_for("eval", tmp_path, ["pnp=ransac_epnp", "data.test_sigmas=[0]"])
     evaluate(cfg)

@@ -1,5 +1,6 @@
 # PnP stage: a head trained with the pose loss L_p on correspondences.
 _target_: dgecn.modules.PnPStage
+head: ${pnp}
 loss_num_points: 500
 symmetric_loss: true
 reproj_weight: 0.0          # + this x keypoint reprojection loss (px); logged as train/loss_reproj

@@ -67,6 +67,11 @@ class PnPStage(LightningModule):
         self.test_conditions: list[dict] = []
         self.test_summary: dict = {}
 
+    @property
+    def trains(self) -> bool:
+        """Whether fitting changes anything: the head has trainable weights."""
+        return self.head.has_weights
+
     # ------------------------------------------------------------------ core
     def forward(self, corr: Correspondences) -> PoseEstimate:
         return self.head(corr)
