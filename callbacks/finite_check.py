@@ -1,4 +1,5 @@
-"""Stop training on a non-finite loss, and never write a checkpoint with NaN/Inf weights."""
+"""Never write a checkpoint with NaN/Inf weights; stop on a non-finite loss that reaches the
+optimiser (``PoseModule`` itself skips and counts such steps, so for it this is a second guard)."""
 
 from __future__ import annotations
 

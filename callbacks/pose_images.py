@@ -10,6 +10,7 @@ import torch
 from lightning import Callback, LightningModule, Trainer
 
 from dgecn.geometry import project, transform
+from dgecn.modules import pose_targets
 
 __all__ = ["PoseImageLogger", "draw_pose_overlay"]
 
@@ -91,8 +92,9 @@ class PoseImageLogger(Callback):
             return batch["rgb"][batch["inst_image"][i]].detach().permute(1, 2, 0).float().cpu().numpy()
         dm = getattr(trainer, "datamodule", None)
         if dm is not None and hasattr(dm, "render_image"):
-            return dm.render_image(batch["R_gt"][i], batch["t_gt"][i])
-        K = batch["corr"].K[i]
+            targets = pose_targets(batch)
+            return dm.render_image(targets.R[i], targets.t[i])
+        K = pose_targets(batch).K[i]
         return np.zeros((int(round(2 * K[1, 2].item())), int(round(2 * K[0, 2].item())), 3), dtype=np.float32)
 
     @torch.no_grad()
@@ -104,12 +106,13 @@ class PoseImageLogger(Callback):
         loggers = [lg for lg in trainer.loggers if hasattr(getattr(lg, "experiment", None), "add_image")]
         if not loggers:
             return
-        corr = batch["corr"]
-        est = pl_module(corr)
+        corr = pl_module.correspondences(batch)
+        est = pl_module.estimate(batch)
+        targets = pose_targets(batch)
         for i in range(min(self.num_images, corr.num_instances)):
             obj = pl_module.objects[int(corr.obj_id[i])]
             kp3d = (obj.keypoints if obj.keypoints is not None else obj.points).to(corr.K)
-            kp_gt = project(transform(kp3d, batch["R_gt"][i], batch["t_gt"][i]), corr.K[i])
+            kp_gt = project(transform(kp3d, targets.R[i], targets.t[i]), corr.K[i])
             kp_pred = project(transform(kp3d, est.R[i].to(kp3d), est.t[i].to(kp3d)), corr.K[i]) if est.valid[i] else None
             inlier = corr.inlier[i].cpu().numpy() if corr.inlier is not None else None
             img = draw_pose_overlay(

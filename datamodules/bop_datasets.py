@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from .synth.objects import OBJECT_NAMES
+
 __all__ = ["BOPDatasetInfo", "DATASETS", "get_dataset_info"]
 
 
@@ -25,11 +27,15 @@ _YCBV_NAMES = {
     18: "040_large_marker", 19: "051_large_clamp", 20: "052_extra_large_clamp", 21: "061_foam_brick",
 }
 
+_SYNTH_NAMES = dict(enumerate(OBJECT_NAMES, start=1))  # obj_id = 1 + index, as the generator writes them
+
 DATASETS: dict[str, BOPDatasetInfo] = {
     # LM-O: the 8 annotated Linemod objects; eggbox and glue are evaluated with ADD-S
     "lmo": BOPDatasetInfo("lmo", tuple(_LMO_NAMES), _LMO_NAMES, frozenset({10, 11})),
     # YCB-V: PoseCNN's symmetric set (bowl, wood block, large and extra-large clamp, foam brick)
     "ycbv": BOPDatasetInfo("ycbv", tuple(_YCBV_NAMES), _YCBV_NAMES, frozenset({13, 16, 19, 20, 21})),
+    # our synthetic set (datamodules/synth): brick (discrete) and cone (continuous) symmetries
+    "synth": BOPDatasetInfo("synth", tuple(_SYNTH_NAMES), _SYNTH_NAMES, frozenset({3, 4})),
 }
 
 

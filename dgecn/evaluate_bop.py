@@ -27,7 +27,7 @@ import numpy as np
 import torch
 
 from datamodules import bop_io
-from datamodules.bop_datasets import get_dataset_info
+from datamodules.bop_datasets import DATASETS, get_dataset_info
 
 from .geometry import symmetry_transforms
 from .metrics import RECALL_KEYS, PoseMetrics, add, adi
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m dgecn.evaluate_bop", description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, help="BOP dataset root (holds models_eval/ and the test split)")
     p.add_argument("--results", required=True, help="BOP results CSV (scene_id,im_id,obj_id,score,R,t,time)")
-    p.add_argument("--dataset", required=True, choices=["lmo", "ycbv"])
+    p.add_argument("--dataset", required=True, choices=sorted(DATASETS))
     p.add_argument("--out", required=True, help="output directory for metrics.json and table.md")
     p.add_argument("--targets", default=None, help="targets JSON or keyframe list (default ROOT/test_targets_bop19.json)")
     p.add_argument("--split", default=None, help="test split folder (default: test)")

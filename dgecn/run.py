@@ -46,7 +46,8 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     log.info("datamodule <%s>", cfg.data._target_)
     datamodule = instantiate(cfg.data)
     log.info("model <%s>", cfg.model._target_)
-    model = instantiate(cfg.model, objects=datamodule.objects)
+    # the objects are passed to the partial, not to instantiate: Hydra would turn them into configs
+    model = instantiate(cfg.model, _partial_=True)(objects=datamodule.objects)
     trainer = instantiate(cfg.trainer, callbacks=_instantiate_group(cfg.get("callbacks")), logger=_instantiate_group(cfg.get("logger")) or False)
     return datamodule, model, trainer
 

@@ -52,12 +52,12 @@ def test_the_model_config_builds_every_part_and_says_whether_it_trains(tmp_path,
     from datamodules.sphere import SphereDataModule
 
     cfg = cfg_for("train", tmp_path, [f"pnp={pnp}"])
-    model = instantiate(cfg.model, objects=SphereDataModule(num_train=1).objects)
+    model = instantiate(cfg.model, _partial_=True)(objects=SphereDataModule(num_train=1).objects)
     assert type(model.head).__name__ == head and model.trains is trains
     # a head option reaches the model through the interpolation
     if pnp == "pointnet":
         cfg = cfg_for("train", tmp_path, [f"pnp={pnp}", "pnp.hidden=24"])
-        assert instantiate(cfg.model, objects=SphereDataModule(num_train=1).objects).head.point_mlp[0].out_features == 24
+        assert instantiate(cfg.model, _partial_=True)(objects=SphereDataModule(num_train=1).objects).head.point_mlp[0].out_features == 24
 
 
 def test_eval_ransac_epnp_without_checkpoint(tmp_path):

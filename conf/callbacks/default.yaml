@@ -20,3 +20,7 @@ pose_images:
   _target_: callbacks.PoseImageLogger
   every_n_epochs: 1
   num_images: 4
+bop_results:
+  _target_: callbacks.BOPResultsWriter
+  dirpath: ${paths.output_dir}
+  filename: results.csv

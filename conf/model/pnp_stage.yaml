@@ -9,6 +9,7 @@ optimizer:
   _partial_: true
   lr: 1.0e-3
   weight_decay: 1.0e-4
+scheduler_interval: epoch    # step | epoch: when the scheduler steps
 scheduler:
   _target_: torch.optim.lr_scheduler.CosineAnnealingLR
   _partial_: true

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import torch
 
-from ..geometry import transform
+from ..geometry import project, transform
 
-__all__ = ["point_matching_loss"]
+__all__ = ["point_matching_loss", "reprojection_loss"]
 
 
 def point_matching_loss(
@@ -38,3 +38,21 @@ def point_matching_loss(
     t_gt_s = (R_gt[:, None] @ sym_t[..., None])[..., 0] + t_gt[:, None]
     p_gt = transform(points[:, None], R_gt_s, t_gt_s)  # (N, S, P, 3)
     return (p_pred[:, None] - p_gt).norm(dim=-1).mean(-1).min(dim=1).values
+
+
+def reprojection_loss(
+    R_pred: torch.Tensor, t_pred: torch.Tensor, R_gt: torch.Tensor, t_gt: torch.Tensor, points: torch.Tensor, K: torch.Tensor
+) -> torch.Tensor:
+    """Mean pixel distance of model points projected with the predicted and the GT pose
+    (BPnP's keypoint loss).
+
+    Args:
+        R_pred, R_gt: ``(N, 3, 3)``; t_pred, t_gt: ``(N, 3)`` metres; points ``(N, P, 3)``
+        metres; K ``(N, 3, 3)``.
+
+    Returns:
+        ``(N,)`` pixels.
+    """
+    uv = project(transform(points, R_pred, t_pred), K)
+    uv_gt = project(transform(points, R_gt, t_gt), K)
+    return (uv - uv_gt).norm(dim=-1).mean(-1)

@@ -1,0 +1,255 @@
+"""``PoseModule``: the base of every LightningModule that estimates poses.
+
+It owns what all of them share: the object table and the pose loss L_p on it, validation and
+test metrics (one ``PoseMetrics`` per test condition of the datamodule), the ``test_summary``
+that ``metrics.json`` is written from, the per-instance BOP result rows of the test split
+(written to CSV by ``callbacks.BOPResultsWriter``; modules do no file I/O), skipping a step
+whose loss is not finite, and the optimiser / scheduler set-up. A subclass adds its losses
+(``training_losses``), how it estimates poses (``estimate``) and whether it trains.
+"""
+
+from __future__ import annotations
+
+import abc
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from lightning import LightningModule
+from torch import nn
+
+from ..losses import point_matching_loss
+from ..metrics import PoseMetrics
+from ..objects import ObjectModel, ObjectTable
+from ..pnp.base import PoseEstimate
+
+__all__ = ["PoseModule", "PoseTargets", "pose_targets"]
+
+
+@dataclass
+class PoseTargets:
+    """The ground-truth instances of a batch, one row per instance a module estimates.
+
+    Attributes:
+        obj_id: ``(N,)`` BOP object ids.
+        K: ``(N, 3, 3)`` intrinsics of each instance's image.
+        R, t: ``(N, 3, 3)``, ``(N, 3)`` metres, GT model-to-camera pose.
+        scene_id, im_id: ``(N,)`` BOP scene / image of each instance, or ``None`` (the sphere
+            benchmark has no BOP images).
+    """
+
+    obj_id: torch.Tensor
+    K: torch.Tensor
+    R: torch.Tensor
+    t: torch.Tensor
+    scene_id: torch.Tensor | None = None
+    im_id: torch.Tensor | None = None
+
+
+def pose_targets(batch: dict) -> PoseTargets:
+    """GT instances of a BOP batch (``inst`` + ``inst_image``) or a correspondence batch
+    (``corr`` + ``R_gt``/``t_gt``, the sphere benchmark)."""
+    if "inst" in batch:
+        idx = batch["inst_image"]
+        inst = batch["inst"]
+        return PoseTargets(inst["obj_id"], batch["K"][idx], inst["R"], inst["t"], batch["scene_id"][idx], batch["im_id"][idx])
+    if "corr" in batch:
+        corr = batch["corr"]
+        return PoseTargets(corr.obj_id, corr.K, batch["R_gt"], batch["t_gt"])
+    raise KeyError(f"a batch needs 'inst' (BOP data) or 'corr' (a correspondence benchmark); got keys {sorted(batch)}")
+
+
+class PoseModule(LightningModule, abc.ABC):
+    """Base LightningModule of the pose estimators (``PnPStage``, ``DGECN``, ...).
+
+    Subclasses implement ``estimate(batch) -> PoseEstimate`` (one row per ``pose_targets(batch)``
+    row), ``training_losses(batch) -> {name: term}`` with the weighted total under ``"loss"``
+    (each term is logged as ``train/<name>``) and the ``trains`` property; they may add
+    ``validation_losses(batch, est)``.
+
+    Args:
+        objects: ``obj_id -> ObjectModel`` of the dataset.
+        optimizer: partial optimizer (``_partial_: true``), called with the trainable parameters.
+        scheduler: partial LR scheduler, called with the optimizer, or ``None``.
+        scheduler_interval: ``step`` or ``epoch``: when the scheduler steps.
+        loss_num_points: at most this many model points per object in L_p.
+        symmetric_loss: minimise L_p over the objects' symmetries.
+        max_skipped_steps: a run whose loss is non-finite this many steps in a row stops with
+            ``FloatingPointError`` (a single bad step is skipped and counted).
+    """
+
+    def __init__(
+        self,
+        objects: Mapping[int, ObjectModel],
+        optimizer: Callable[..., torch.optim.Optimizer] | None = None,
+        scheduler: Callable[..., Any] | None = None,
+        scheduler_interval: str = "epoch",
+        loss_num_points: int = 500,
+        symmetric_loss: bool = True,
+        max_skipped_steps: int = 20,
+    ) -> None:
+        super().__init__()
+        if scheduler_interval not in ("step", "epoch"):
+            raise ValueError(f"model.scheduler_interval must be 'step' or 'epoch', got {scheduler_interval!r}")
+        if max_skipped_steps < 1:
+            raise ValueError(f"model.max_skipped_steps must be >= 1, got {max_skipped_steps}")
+        self.objects = dict(objects)
+        self.table = ObjectTable(self.objects, loss_num_points)
+        self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
+        self.scheduler_interval = scheduler_interval
+        self.symmetric_loss = symmetric_loss
+        self.max_skipped_steps = max_skipped_steps
+        self.skipped_steps = 0
+        self._skipped_in_a_row = 0
+        self.val_metrics = PoseMetrics(self.objects)
+        self.test_metrics = nn.ModuleList()
+        self.test_conditions: list[dict] = []
+        self.test_summary: dict = {}
+        self.test_results: list[dict] = []
+
+    # --------------------------------------------------------------- subclass API
+    @property
+    @abc.abstractmethod
+    def trains(self) -> bool:
+        """Whether fitting changes anything (the module has weights its losses train)."""
+
+    @abc.abstractmethod
+    def estimate(self, batch: dict) -> PoseEstimate:
+        """One pose per row of ``pose_targets(batch)``."""
+
+    @abc.abstractmethod
+    def training_losses(self, batch: dict) -> dict[str, torch.Tensor]:
+        """Named loss terms, with the weighted total under ``"loss"``."""
+
+    def validation_losses(self, batch: dict, est: PoseEstimate) -> dict[str, torch.Tensor]:
+        """Loss terms to log under ``val/`` (none by default)."""
+        return {}
+
+    # ------------------------------------------------------------------ losses
+    def pose_loss(self, est: PoseEstimate, targets: PoseTargets) -> torch.Tensor:
+        """L_p: mean over instances of the point-matching loss (symmetry-aware if enabled)."""
+        rows = self.table.index(targets.obj_id)
+        sym = self.symmetric_loss and self.table.has_symmetries
+        per_inst = point_matching_loss(
+            est.R, est.t, targets.R, targets.t, self.table.points[rows],
+            self.table.sym_R[rows] if sym else None, self.table.sym_t[rows] if sym else None,
+        )
+        return per_inst.mean()
+
+    # -------------------------------------------------------------------- train
+    def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor | None:
+        terms = self.training_losses(batch)
+        n = int(pose_targets(batch).obj_id.shape[0])
+        loss = terms["loss"]
+        if not torch.isfinite(loss):
+            self.skipped_steps += 1
+            self._skipped_in_a_row += 1
+            self.log("train/skipped_steps", float(self.skipped_steps), batch_size=n)
+            if self._skipped_in_a_row >= self.max_skipped_steps:
+                bad = [k for k, v in terms.items() if not torch.isfinite(v).all()]
+                raise FloatingPointError(
+                    f"the loss was non-finite {self._skipped_in_a_row} steps in a row (terms {bad}, step {self.global_step}); "
+                    "stopping. Try a lower model.optimizer.lr or trainer.gradient_clip_val."
+                )
+            return None  # Lightning skips backward and the optimiser step
+        self._skipped_in_a_row = 0
+        for k, v in terms.items():
+            self.log(f"train/{k}", v.detach() if k != "loss" else v, prog_bar=k == "loss", batch_size=n)
+        return loss
+
+    # ------------------------------------------------------------------ metrics
+    def _update(self, metric: PoseMetrics, est: PoseEstimate, targets: PoseTargets) -> None:
+        metric.update(targets.obj_id, est.R.detach(), est.t.detach(), targets.R, targets.t, targets.K, est.valid)
+
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        est = self.estimate(batch)
+        targets = pose_targets(batch)
+        for k, v in self.validation_losses(batch, est).items():
+            self.log(f"val/{k}", v, batch_size=int(targets.obj_id.shape[0]))
+        self._update(self.val_metrics, est, targets)
+
+    def on_validation_epoch_end(self) -> None:
+        m = self.val_metrics.compute()
+        self.val_metrics.reset()
+        if not m["mean"]:
+            return
+        self.log("val/add_mean", m["add_mean"], prog_bar=True)
+        self.log("val/add_recall_0.1d", m["mean"]["ad_0.1d"], prog_bar=True)
+        self.log("val/rep_recall_5px", m["mean"]["rep_5px"])
+        if len(m["per_object"]) > 1:
+            for obj_id, row in m["per_object"].items():
+                self.log(f"val/add_recall_0.1d/{self._label(obj_id)}", row["ad_0.1d"])
+
+    def _label(self, obj_id: str | int) -> str:
+        o = self.objects.get(int(obj_id))
+        return o.label if o is not None else str(obj_id)
+
+    # --------------------------------------------------------------------- test
+    def on_test_start(self) -> None:
+        dm = getattr(self.trainer, "datamodule", None)
+        conditions = list(getattr(dm, "test_conditions", None) or [{}])
+        self.test_conditions = conditions
+        self.test_metrics = nn.ModuleList([PoseMetrics(self.objects) for _ in conditions]).to(self.device)
+        self.test_results = []
+
+    def test_step(self, batch: dict, batch_idx: int, dataloader_idx: int = 0) -> None:
+        start = time.perf_counter()
+        est = self.estimate(batch)
+        elapsed = time.perf_counter() - start
+        targets = pose_targets(batch)
+        self._update(self.test_metrics[dataloader_idx], est, targets)
+        if targets.scene_id is not None:
+            self._collect_results(est, targets, elapsed)
+
+    def _collect_results(self, est: PoseEstimate, targets: PoseTargets, elapsed: float) -> None:
+        """BOP result rows of the valid estimates; ``time`` = the batch's time per image."""
+        images = {(int(s), int(i)) for s, i in zip(targets.scene_id.tolist(), targets.im_id.tolist())}
+        per_image = elapsed / max(len(images), 1)
+        score = getattr(est, "score", None)
+        for k in torch.nonzero(est.valid).flatten().tolist():
+            self.test_results.append({
+                "scene_id": int(targets.scene_id[k]),
+                "im_id": int(targets.im_id[k]),
+                "obj_id": int(targets.obj_id[k]),
+                "score": float(score[k]) if score is not None else 1.0,
+                "R": est.R[k].detach().double().cpu().numpy(),
+                "t": est.t[k].detach().double().cpu().numpy(),
+                "time": per_image,
+            })
+
+    def on_test_epoch_end(self) -> None:
+        rows = []
+        for cond, metric in zip(self.test_conditions, self.test_metrics):
+            m = metric.compute()
+            if not m["mean"]:
+                continue
+            row = {
+                **cond,
+                "add_mean": m["add_mean"],
+                "add_recall_0.1d": m["mean"]["ad_0.1d"],
+                "rep_recall_5px": m["mean"]["rep_5px"],
+                "n": m["mean"]["n"],
+                "n_invalid": m["n_invalid"],
+                "per_object": {self._label(k): v for k, v in m["per_object"].items()},
+            }
+            rows.append(row)
+            tag = "_".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in cond.items()) or "all"
+            for k in ("add_mean", "add_recall_0.1d", "rep_recall_5px"):
+                self.log(f"test/{tag}/{k}", row[k], add_dataloader_idx=False)
+            metric.reset()
+        self.test_summary = {"per_condition": rows}
+
+    # ---------------------------------------------------------------- optimiser
+    def configure_optimizers(self):
+        params = [p for p in self.parameters() if p.requires_grad]
+        if not params:
+            return None
+        if self.optimizer_factory is None:
+            raise ValueError(f"model.optimizer is not set: {type(self).__name__} needs a (partial) optimizer to train")
+        opt = self.optimizer_factory(params=params)
+        if self.scheduler_factory is None:
+            return opt
+        sched = {"scheduler": self.scheduler_factory(optimizer=opt), "interval": self.scheduler_interval}
+        return {"optimizer": opt, "lr_scheduler": sched}
