@@ -2,6 +2,7 @@
 defaults:
   - _self_
   - data: synth
+  - extractor: simulated
   - pnp: ransac_epnp
   - model: pnp_stage
   - trainer: default

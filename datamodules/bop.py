@@ -34,7 +34,7 @@ from .registry import ObjectRegistry
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BOPDataModule", "BOPDataset", "Augment", "HypothesisSim", "collate_bop", "relative_motion", "scan_split"]
+__all__ = ["BOPDataModule", "BOPDataset", "Augment", "collate_bop", "relative_motion", "scan_split"]
 
 LAYOUT = (
     "<root>/models_eval/models_info.json and obj_XXXXXX.ply, "
@@ -182,46 +182,6 @@ class Augment:
         return np.clip(out, 0, 1).astype(np.float32)
 
 
-# ------------------------------------------------------------- simulated hypotheses
-@dataclass
-class HypothesisSim:
-    """Keypoint hypotheses simulated from the GT pose (the sphere protocol on real poses).
-
-    ``num`` hypotheses per FPS keypoint: its projection plus Gaussian noise ``sigma`` px, a
-    ratio of them replaced by outliers uniform over the zoom-in box; ``sigma`` and the ratio
-    are drawn from the ranges in training and fixed at ``test_*`` otherwise. Features: the
-    camera-frame point from the GT depth at the hypothesis (0 where unknown) and its RGB.
-    """
-
-    num: int = 64
-    sigma: tuple[float, float] = (0.0, 8.0)
-    outlier_ratio: tuple[float, float] = (0.0, 0.2)
-    test_sigma: float = 4.0
-    test_outlier_ratio: float = 0.1
-
-    def __call__(self, kp2d: np.ndarray, center: np.ndarray, side: float, rgb: np.ndarray, depth: np.ndarray | None, K: np.ndarray, train: bool, rng: np.random.Generator) -> dict:
-        G, M = len(kp2d), int(self.num)
-        sigma = rng.uniform(*self.sigma) if train else self.test_sigma
-        ratio = rng.uniform(*self.outlier_ratio) if train else self.test_outlier_ratio
-        x2d = np.repeat(kp2d[:, None], M, 1) + rng.normal(0, 1, (G, M, 2)) * sigma
-        inlier = np.ones((G, M), bool)
-        n_out = int(round(ratio * M))
-        if n_out:
-            idx = np.argsort(rng.random((G, M)), 1)[:, :n_out]
-            np.put_along_axis(inlier, idx, False, 1)
-            x2d[~inlier] = center + rng.uniform(-side / 2, side / 2, (G * n_out, 2))
-        H, W = rgb.shape[:2]
-        uv = np.floor(x2d + 0.5).astype(np.int64)
-        inside = (uv[..., 0] >= 0) & (uv[..., 0] < W) & (uv[..., 1] >= 0) & (uv[..., 1] < H)
-        uc, vc = uv[..., 0].clip(0, W - 1), uv[..., 1].clip(0, H - 1)
-        col = rgb[vc, uc] * inside[..., None]
-        xyz = np.zeros((G, M, 3))
-        if depth is not None:
-            z = depth[vc, uc] * inside
-            xyz = np.stack(((uc - K[0, 2]) / K[0, 0] * z, (vc - K[1, 2]) / K[1, 1] * z, z), -1)
-        return {"x2d": x2d, "inlier": inlier, "feat": np.concatenate((xyz, col), -1)}
-
-
 # ---------------------------------------------------------------------------- dataset
 def _read_image(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
     img = cv2.imread(str(path), flags)
@@ -251,8 +211,6 @@ class BOPDataset(Dataset):
         augment: an ``Augment`` for training, or ``None``.
         xyz_maps: compute the xyz / region targets ("depth" from GT depth, "render" with the
             renderer, "auto" = depth where the split has it, else render, "off").
-        hypotheses: ``HypothesisSim`` fields: simulated keypoint hypotheses per instance, so
-            PnP heads train and test on the dataset's poses before an extractor exists.
         seed: base seed of the per-item random generators.
     """
 
@@ -273,11 +231,9 @@ class BOPDataset(Dataset):
         min_visib_fract: float = 0.0,
         augment: Augment | None = None,
         xyz_maps: str = "auto",
-        hypotheses: dict | None = None,
         seed: int = 0,
     ) -> None:
         self.root = Path(root)
-        self.hypotheses = HypothesisSim(**(hypotheses or {}))
         if not self.root.is_dir():
             raise FileNotFoundError(f"data.root={self.root} does not exist; expected a BOP dataset: {LAYOUT}")
         if xyz_maps not in ("auto", "depth", "render", "off"):
@@ -433,8 +389,6 @@ class BOPDataset(Dataset):
             else torch.zeros(0, 3, H, W),
             "neighbours_T": torch.as_tensor(np.stack([T for _, T in nbrs]) if nbrs else np.zeros((0, 4, 4)), dtype=torch.float32),
             "neighbours_im_id": torch.tensor([j for j, _ in nbrs], dtype=torch.long),
-            "_keypoints": {i: o.keypoints for i, o in self.registry.objects.items()},
-            "_out_size": self.out_size,
         }
 
     def _instance(self, rgb, depth, mask, K, g, gt_id, bbox, rng, split_has_depth) -> dict[str, torch.Tensor]:
@@ -459,6 +413,7 @@ class BOPDataset(Dataset):
             "K_crop": torch.as_tensor(K_crop, dtype=torch.float32),
             "K_out": torch.as_tensor(K_out, dtype=torch.float32),
             "rgb_crop": torch.from_numpy(np.ascontiguousarray(rgb_crop.transpose(2, 0, 1))),
+            "kp3d": obj.keypoints.float(),  # (G + 1, 3) metres: FPS keypoints + the centre
         }
         kp = obj.keypoints.numpy().astype(np.float64) @ R.T + t
         out["kp2d"] = torch.as_tensor((kp @ K_crop.T)[:, :2] / (kp @ K_crop.T)[:, 2:], dtype=torch.float32)  # crop pixels
@@ -489,19 +444,15 @@ class BOPDataset(Dataset):
             d2 = ((xyz[valid][:, None] - centres[None]) ** 2).sum(-1)
             regions[valid] = d2.argmin(1)
         out["regions"] = torch.from_numpy(regions)
-        G = self.registry.num_keypoints
-        kp_img = (kp @ K.T)[:G]
-        hyp = self.hypotheses(kp_img[:, :2] / kp_img[:, 2:], center, side, rgb, depth, K, self.train, rng)
-        out["hyp_x2d"] = torch.as_tensor(hyp["x2d"], dtype=torch.float32)
-        out["hyp_inlier"] = torch.from_numpy(hyp["inlier"])
-        out["hyp_feat"] = torch.as_tensor(hyp["feat"], dtype=torch.float32)
         return out
 
 
 def collate_bop(samples: list[dict]) -> dict[str, Any]:
     """Stack images; concatenate instances with ``inst_image`` (their image's batch index).
 
-    Neighbour views are padded to the batch's largest count with ``neighbours_valid``."""
+    Neighbour views are padded to the batch's largest count with ``neighbours_valid``. Every
+    value is a tensor (or a dict of tensors under ``inst``); what an extractor makes of them
+    (e.g. ``extractor=simulated``'s hypotheses) is computed in the model."""
     sizes = {tuple(s["rgb"].shape) for s in samples}
     if len(sizes) != 1:
         raise ValueError(f"collate_bop: images of one batch must share a size, got {sorted(sizes)}")
@@ -519,27 +470,6 @@ def collate_bop(samples: list[dict]) -> dict[str, Any]:
         n = s["neighbours_T"].shape[0]
         nrgb[b, :n], nT[b, :n], nvalid[b, :n] = s["neighbours_rgb"], s["neighbours_T"], True
     out["neighbours_rgb"], out["neighbours_T"], out["neighbours_valid"] = nrgb, nT, nvalid
-    if insts:  # what PnPStage reads: the simulated hypotheses as Correspondences, GT poses
-        from dgecn.extractors.base import Correspondences
-
-        I = out["inst"]
-        x2d = I["hyp_x2d"]
-        n, G, M = x2d.shape[:3]
-        kp3d = torch.stack([samples[b]["_keypoints"][int(o)] for b, o in zip(out["inst_image"].tolist(), I["obj_id"])])[:, :G]
-        out["corr"] = Correspondences(
-            x2d=x2d,
-            x3d=kp3d[:, :, None].expand(n, G, M, 3).contiguous(),
-            weight=torch.ones(n, G, M),
-            valid=torch.ones(n, G, M, dtype=torch.bool),
-            K=out["K"][out["inst_image"]],
-            roi_center=I["roi_center"],
-            roi_scale=I["roi_scale"],
-            obj_id=I["obj_id"],
-            feat=I["hyp_feat"],
-            inlier=I["hyp_inlier"],
-            site_out_res=float(samples[0]["_out_size"]),
-        )
-        out["R_gt"], out["t_gt"] = I["R"], I["t"]
     return out
 
 
@@ -577,7 +507,6 @@ class BOPDataModule(LightningDataModule):
         cache_dir: where the synthetic dataset is cached.
         depth_range: ``[min, max]`` metres of plausible depth (for depth networks).
         augment: ``Augment`` fields, or ``null`` for none.
-        hypotheses: ``HypothesisSim`` fields (simulated keypoint hypotheses for PnP heads).
         crop, loader and neighbour options: see ``BOPDataset``.
     """
 
@@ -607,7 +536,6 @@ class BOPDataModule(LightningDataModule):
         num_neighbours: int = 2,
         min_visib_fract: float = 0.1,
         xyz_maps: str = "auto",
-        hypotheses: dict | None = None,
         batch_size: int = 8,
         num_workers: int = 0,
         seed: int = 0,
@@ -633,7 +561,7 @@ class BOPDataModule(LightningDataModule):
         self.augment = Augment(**augment) if augment else None
         self.ds_kwargs = dict(
             crop_size=crop_size, out_size=out_size, pad_scale=pad_scale, scale_jitter=scale_jitter, shift_jitter=shift_jitter,
-            num_neighbours=num_neighbours, xyz_maps=xyz_maps, hypotheses=hypotheses, seed=seed,
+            num_neighbours=num_neighbours, xyz_maps=xyz_maps, seed=seed,
         )
         self.min_visib_fract = min_visib_fract
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)

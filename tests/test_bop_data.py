@@ -14,6 +14,7 @@ from datamodules.bop import Augment, BOPDataModule, BOPDataset, collate_bop
 from datamodules.check import check_dataset
 from datamodules.crops import crop_affine, crop_image
 from datamodules.registry import ObjectRegistry
+from dgecn.extractors import SimulatedExtractor
 from dgecn.pnp import RansacEPnP
 
 from .conftest import ROOT
@@ -69,7 +70,7 @@ def test_registry_points_keypoints_symmetries_and_cache(root):
 
 
 def test_datamodule_batches_instances_with_targets(root):
-    dm = BOPDataModule(root=str(root), batch_size=3, augment={}, num_neighbours=2, hypotheses={"num": 16})
+    dm = BOPDataModule(root=str(root), batch_size=3, augment={}, num_neighbours=2)
     dm.setup("fit")
     batch = next(iter(dm.train_dataloader()))
     B = batch["rgb"].shape[0]
@@ -80,9 +81,10 @@ def test_datamodule_batches_instances_with_targets(root):
     assert inst["rgb_crop"].shape == (n, 3, 256, 256) and inst["xyz"].shape == (n, 3, 64, 64)
     assert inst["kp2d"].shape == (n, 9, 2) and inst["regions"].shape == (n, 64, 64)
     assert batch["neighbours_rgb"].shape == (B, 2, 3, 120, 160) and batch["neighbours_valid"].all()
-    corr = batch["corr"]
-    assert corr.x2d.shape == (n, 8, 16, 2) and corr.feat.shape == (n, 8, 16, 6)
-    assert torch.equal(batch["R_gt"], inst["R"])
+    assert inst["kp3d"].shape == (n, 9, 3) and torch.equal(inst["kp3d"][0], dm.objects[int(inst["obj_id"][0])].keypoints)
+    # the collate returns tensors only (what an extractor makes of them is the model's business)
+    assert all(isinstance(v, torch.Tensor) for k, v in batch.items() if k != "inst")
+    assert all(isinstance(v, torch.Tensor) for v in inst.values())
 
 
 def test_crop_targets_agree_with_the_renderer(root):
@@ -126,14 +128,34 @@ def test_crop_targets_agree_with_the_renderer(root):
 
 
 def test_simulated_hypotheses_give_the_pose_to_ransac(root):
-    dm = BOPDataModule(root=str(root), batch_size=2, hypotheses={"num": 32, "test_sigma": 0.0, "test_outlier_ratio": 0.0})
+    dm = BOPDataModule(root=str(root), batch_size=2)
     dm.setup("test")
     batch = next(iter(dm.test_dataloader()))
-    est = RansacEPnP()(batch["corr"])
+    ext = SimulatedExtractor(num=32, test_sigma=0.0, test_outlier_ratio=0.0).eval()
+    corr = ext.correspondences(ext(batch), batch)
+    assert corr.x2d.shape == (batch["inst_image"].shape[0], 8, 32, 2) and corr.feat.shape[-1] == 6
+    est = RansacEPnP()(corr)
     assert est.valid.all()
-    assert torch.allclose(est.t, batch["t_gt"], atol=1e-4)
-    corr = batch["corr"]
+    assert torch.allclose(est.t, batch["inst"]["t"], atol=1e-4)
     assert corr.inlier.all() and (corr.feat[..., 2] > 0).float().mean() > 0.5  # depth read at the hypotheses
+
+
+def test_simulated_draws_are_fixed_per_instance_in_eval_and_fresh_in_training(root):
+    dm = BOPDataModule(root=str(root), batch_size=2)
+    dm.setup("test")
+    pair = next(iter(dm.test_dataloader()))
+    ds = dm.test_dataloader().dataset
+    single = collate_bop([ds[0]])
+    ext = SimulatedExtractor(num=16, test_sigma=3.0, test_outlier_ratio=0.25).eval()
+    n0 = single["inst_image"].shape[0]
+    out_pair, out_single = ext(pair), ext(single)
+    # the first image's instances get the same hypotheses whatever batch they are in
+    assert torch.equal(out_pair["x2d"][:n0], out_single["x2d"]) and torch.equal(out_pair["inlier"][:n0], out_single["inlier"])
+    assert (~out_single["inlier"]).sum(-1).eq(4).all()  # round(0.25 x 16) outliers per keypoint
+    ext.train()
+    assert not torch.equal(ext(single)["x2d"], ext(single)["x2d"])
+    with pytest.raises(ValueError, match="outlier_ratio"):
+        SimulatedExtractor(outlier_ratio=(0.5, 0.2))
 
 
 def test_augmentation_only_in_training(root):
@@ -210,7 +232,7 @@ def test_data_synth_config_trains_a_head(root, tmp_path):
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "pnp=pointnet", "debug=fdr", "logger=csv", "trainer=cpu",
-                                          f"paths.output_dir={tmp_path}", "data.batch_size=2", "data.hypotheses.num=16"])
+                                          f"paths.output_dir={tmp_path}", "data.batch_size=2", "extractor.num=16"])
     m = train(cfg)
     assert m["per_condition"][0]["split"] == "test" and m["per_condition"][0]["n"] > 0
 
@@ -218,7 +240,7 @@ def test_data_synth_config_trains_a_head(root, tmp_path):
 def test_pose_overlays_use_each_instance_image(root):
     from callbacks.pose_images import PoseImageLogger
 
-    dm = BOPDataModule(root=str(root), batch_size=2, hypotheses={"num": 8})
+    dm = BOPDataModule(root=str(root), batch_size=2)
     dm.setup("test")
     batch = next(iter(dm.test_dataloader()))
     last = int(batch["inst_image"].shape[0]) - 1

@@ -35,12 +35,6 @@ augment:                  # training only; null = off
   noise_prob: 0.3
   noise_std: 0.03
   bg_prob: 0.3
-hypotheses:               # simulated keypoint hypotheses, so PnP heads run before an extractor exists
-  num: 64
-  sigma: [0.0, 8.0]
-  outlier_ratio: [0.0, 0.2]
-  test_sigma: 4.0
-  test_outlier_ratio: 0.1
 batch_size: 8
 num_workers: 0
 seed: 0

@@ -1,5 +1,6 @@
 # PnP stage: a head trained with the pose loss L_p on correspondences.
 _target_: dgecn.modules.PnPStage
+extractor: ${extractor}     # BOP batches; a correspondence benchmark (data=sphere) brings its own
 head: ${pnp}
 loss_num_points: 500
 symmetric_loss: true

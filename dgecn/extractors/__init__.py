@@ -1,5 +1,6 @@
 """2D-3D correspondence extractors and their common output, ``Correspondences``."""
 
 from .base import Correspondences
+from .simulated import SimulatedExtractor
 
-__all__ = ["Correspondences"]
+__all__ = ["Correspondences", "SimulatedExtractor"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 
 import torch
+from torch import nn
 
 from ..extractors.base import Correspondences
 from ..losses import reprojection_loss
@@ -16,7 +17,11 @@ __all__ = ["PnPStage"]
 
 
 class PnPStage(PoseModule):
-    """PnP stage on batches that carry ``Correspondences`` (``batch["corr"]``).
+    """PnP stage: a head on the correspondences of an extractor, trained with L_p.
+
+    The correspondences come from ``batch["corr"]`` when the batch carries them (a
+    correspondence benchmark: the sphere), else from ``extractor`` (``extractor=simulated``, or
+    any extractor, which this stage never trains: it runs in eval mode without gradients).
 
     Training minimises the pose loss L_p (mean distance of the object's loss points, for the
     sphere benchmark its 8 keypoints; symmetry-aware when the objects have symmetries).
@@ -24,6 +29,7 @@ class PnPStage(PoseModule):
 
     Args:
         head: a PnP head.
+        extractor: the correspondence extractor for BOP batches, or ``None``.
         objects: ``obj_id -> ObjectModel`` of the dataset.
         reproj_weight: weight of the reprojection loss (mean pixel distance of the loss points
             projected with the estimated and the GT pose, BPnP's keypoint loss) added to L_p;
@@ -31,13 +37,18 @@ class PnPStage(PoseModule):
         **base: ``PoseModule`` arguments (optimizer, scheduler, loss_num_points, ...).
     """
 
-    def __init__(self, head: PnPHead, objects: Mapping[int, ObjectModel], reproj_weight: float = 0.0, **base) -> None:
+    def __init__(
+        self, head: PnPHead, objects: Mapping[int, ObjectModel], extractor: nn.Module | None = None, reproj_weight: float = 0.0, **base
+    ) -> None:
         super().__init__(objects, **base)
         # the parts and the optimizer/scheduler partials stay out of the checkpoint so it loads with weights_only
-        self.save_hyperparameters(ignore=["head", "objects", "optimizer", "scheduler"], logger=False)
+        self.save_hyperparameters(ignore=["head", "extractor", "objects", "optimizer", "scheduler"], logger=False)
         if reproj_weight < 0:
             raise ValueError(f"model.reproj_weight must be >= 0, got {reproj_weight}")
         self.head = head
+        self.extractor = extractor
+        if extractor is not None:
+            extractor.requires_grad_(False)
         self.reproj_weight = reproj_weight
 
     @property
@@ -46,7 +57,15 @@ class PnPStage(PoseModule):
         return self.head.has_weights
 
     def correspondences(self, batch: dict) -> Correspondences:
-        return batch["corr"]
+        if "corr" in batch:
+            return batch["corr"]
+        if self.extractor is None:
+            raise ValueError("this batch carries no correspondences and model.extractor is null: set extractor=simulated (or another extractor)")
+        # a frozen network runs in eval mode; one without weights (simulated) follows the stage,
+        # so training draws fresh hypotheses and validation/test fixed ones
+        self.extractor.train(self.training and not any(True for _ in self.extractor.parameters()))
+        with torch.no_grad():
+            return self.extractor.correspondences(self.extractor(batch), batch)
 
     def forward(self, corr: Correspondences) -> PoseEstimate:
         return self.head(corr)
