@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from datamodules import bop_io
-from dgecn.evaluate_bop import evaluate_bop_results, main
+from datamodules.evaluate_bop import evaluate_bop_results, main
 
 from .bop_fixture import make_tiny_bop, rot_z
 

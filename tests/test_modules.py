@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from datamodules.sphere import SphereDataModule
-from dgecn.evaluate_bop import evaluate_bop_results
+from datamodules.evaluate_bop import evaluate_bop_results
 from dgecn.modules import PnPStage, pose_targets
 from dgecn.pnp import PointNetPnP
 

@@ -20,23 +20,38 @@ from pathlib import Path
 
 import torch
 
-from datamodules.sphere import SphereDataset, collate_correspondence_samples
 from dgecn.extractors.base import Correspondences
 
-__all__ = ["HEADS", "build_head", "time_head", "main"]
+__all__ = ["HEADS", "build_head", "sphere_test_batch", "time_head", "main"]
 
 HEADS = ["ransac_epnp", "oracle", "bpnp", "pointnet", "patch", "dgpnp"]
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
 
-def build_head(name: str) -> torch.nn.Module:
-    """Instantiate ``conf/pnp/<name>.yaml`` through the train config (so interpolations resolve)."""
+def _compose(overrides: list[str]):
     from hydra import compose, initialize_config_dir
-    from hydra.utils import instantiate
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=[f"pnp={name}"])
-    return instantiate(cfg.pnp).eval()
+        return compose("train", overrides=overrides)
+
+
+def build_head(name: str) -> torch.nn.Module:
+    """Instantiate ``conf/pnp/<name>.yaml`` through the train config (so interpolations resolve)."""
+    from hydra.utils import instantiate
+
+    return instantiate(_compose([f"pnp={name}", "data=sphere"]).pnp).eval()
+
+
+def sphere_test_batch(n: int, sigma: float, outlier_ratio: float) -> Correspondences:
+    """``n`` test samples of ``data=sphere`` at one condition, built from the config as
+    ``train.py`` builds its data (``dgecn`` never imports ``datamodules``)."""
+    from hydra.utils import instantiate
+
+    cfg = _compose(["data=sphere", f"data.num_test={n}", f"data.batch_size={n}", f"data.test_sigmas=[{sigma}]",
+                    f"data.test_outlier_ratio={outlier_ratio}"])
+    dm = instantiate(cfg.data)
+    dm.setup("test")
+    return next(iter(dm.test_dataloader()[0]))["corr"]
 
 
 def _slice(corr: Correspondences, i: int, j: int) -> Correspondences:
@@ -80,8 +95,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     heads = [h.strip() for h in a.heads.split(",") if h.strip()]
     if "ransac_epnp" not in heads:
         heads.insert(0, "ransac_epnp")  # the reference of the ratio column
-    ds = SphereDataset(64, a.sigma, a.outlier_ratio, seed=0, stream=100)
-    corr = collate_correspondence_samples([ds[i] for i in range(64)])["corr"]
+    corr = sphere_test_batch(64, a.sigma, a.outlier_ratio)
     results = {}
     for name in heads:
         results[name] = time_head(build_head(name), corr, a.instances, a.repeats)

@@ -1,6 +1,7 @@
 """Evaluate any BOP results CSV with the paper's metrics.
 
-    python -m dgecn.evaluate_bop --root DATASET --results RESULTS.csv --dataset lmo|ycbv --out DIR
+    dgecn-evaluate-bop --root DATASET --results RESULTS.csv --dataset lmo|ycbv|synth --out DIR
+    python -m datamodules.evaluate_bop ...       (the same)
 
 Needs only RGB-free files: ``models_eval/`` (+ ``models_info.json``), and per test scene
 ``scene_gt.json`` and ``scene_camera.json``, plus the targets (``test_targets_bop19.json`` or
@@ -26,12 +27,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from datamodules import bop_io
-from datamodules.bop_datasets import DATASETS, get_dataset_info
+from dgecn.geometry import symmetry_transforms
+from dgecn.metrics import RECALL_KEYS, PoseMetrics, add, adi
+from dgecn.objects import ObjectModel
 
-from .geometry import symmetry_transforms
-from .metrics import RECALL_KEYS, PoseMetrics, add, adi
-from .objects import ObjectModel
+from . import bop_io
+from .bop_datasets import DATASETS, get_dataset_info
 
 __all__ = ["evaluate_bop_results", "load_targets", "format_table", "main"]
 
@@ -175,7 +176,7 @@ def format_table(summary: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m dgecn.evaluate_bop", description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog="dgecn-evaluate-bop", description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, help="BOP dataset root (holds models_eval/ and the test split)")
     p.add_argument("--results", required=True, help="BOP results CSV (scene_id,im_id,obj_id,score,R,t,time)")
     p.add_argument("--dataset", required=True, choices=sorted(DATASETS))
