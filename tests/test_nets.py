@@ -1,0 +1,56 @@
+"""Image networks: the torchvision-compatible ResNet backbones."""
+
+import pytest
+import torch
+
+from dgecn.nets import BackboneWeightsError, ResNet
+
+# torchvision's published parameter counts minus the classifier (fc: 512/2048 x 1000 + 1000)
+TORCHVISION_PARAMS = {18: 11_689_512 - 513_000, 34: 21_797_672 - 513_000, 50: 25_557_032 - 2_049_000}
+# state-dict keys: torchvision's 122 / 218 / 320 less fc.weight and fc.bias
+TORCHVISION_KEYS = {18: 120, 34: 216, 50: 318}
+
+
+@pytest.mark.parametrize("depth", [18, 34, 50])
+def test_resnet_matches_torchvision_parameters_and_names(depth):
+    m = ResNet(depth)
+    assert sum(p.numel() for p in m.parameters()) == TORCHVISION_PARAMS[depth]
+    sd = m.state_dict()
+    assert len(sd) == TORCHVISION_KEYS[depth]
+    assert {"conv1.weight", "bn1.running_mean", "bn1.num_batches_tracked", "layer1.0.conv1.weight", "layer4.1.bn2.bias",
+            "layer2.0.downsample.0.weight", "layer2.0.downsample.1.running_var"} <= set(sd)
+    if depth == 50:  # v1.5 bottleneck: the stride sits on the 3x3 conv, the block widens x4
+        assert "layer1.0.conv3.weight" in sd and "layer1.0.downsample.0.weight" in sd
+        assert m.layer2[0].conv2.stride == (2, 2) and m.layer2[0].conv1.stride == (1, 1)
+    else:
+        assert "layer1.0.downsample.0.weight" not in sd
+
+
+def test_resnet_features_strides_and_width():
+    m = ResNet(18, width=0.25).eval()
+    feats = m(torch.zeros(2, 3, 96, 128))
+    assert m.channels == (16, 32, 64, 128)
+    assert [tuple(f.shape) for f in feats] == [(2, c, 96 // s, 128 // s) for c, s in zip(m.channels, m.strides)]
+    with pytest.raises(ValueError, match="depth must be one of"):
+        ResNet(101)
+    with pytest.raises(ValueError, match="width must be > 0"):
+        ResNet(18, width=0)
+
+
+def test_loading_a_torchvision_state_dict_is_strict_and_names_the_keys():
+    torch.manual_seed(0)
+    src = ResNet(18)
+    state = {k: v.clone() for k, v in src.state_dict().items()} | {"fc.weight": torch.zeros(1000, 512), "fc.bias": torch.zeros(1000)}
+    dst = ResNet(18)
+    assert dst.load_torchvision_state_dict(state) == ["fc.bias", "fc.weight"]
+    x = torch.rand(1, 3, 64, 64)
+    assert torch.equal(src.eval()(x)[-1], dst.eval()(x)[-1])
+    # older files without num_batches_tracked load too
+    ResNet(18).load_torchvision_state_dict({k: v for k, v in state.items() if not k.endswith("num_batches_tracked")})
+    broken = {k: v for k, v in state.items() if k != "layer3.1.conv2.weight"} | {"layer5.0.conv1.weight": torch.zeros(1)}
+    with pytest.raises(BackboneWeightsError, match=r"r18\.pth.*missing keys \(1\): layer3\.1\.conv2\.weight.*unexpected keys \(1\): layer5\.0\.conv1\.weight"):
+        ResNet(18).load_torchvision_state_dict(broken, source="r18.pth")
+    with pytest.raises(BackboneWeightsError, match=r"width 0\.5.*shape mismatches.*conv1\.weight: \(64, 3, 7, 7\) vs \(32, 3, 7, 7\)"):
+        ResNet(18, width=0.5).load_torchvision_state_dict(state)
+    with pytest.raises(BackboneWeightsError, match="ResNet-34"):
+        ResNet(34).load_torchvision_state_dict(state)
