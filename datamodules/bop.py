@@ -369,11 +369,14 @@ class BOPDataset(Dataset):
                     fg |= m
             rgb = self.augment(rgb, fg, rng)
         inst = []
+        seg = np.zeros((H, W), np.int64)  # obj_id of the visible instance per pixel, 0 = background
         for gt_id in gt_ids:
             g = sc.gt[im_id][gt_id]
             bbox = self._bbox(sc, im_id, gt_id, K, (W, H))
             if bbox is None:
                 continue
+            if masks[gt_id] is not None:
+                seg[masks[gt_id]] = g["obj_id"]
             inst.append(self._instance(rgb, depth, masks[gt_id], K, g, gt_id, bbox, rng, sc.has_depth))
         nbrs = self._neighbours(sc, im_id, rng)
         return {
@@ -381,6 +384,8 @@ class BOPDataset(Dataset):
             "K": torch.as_tensor(K, dtype=torch.float32),
             "depth": torch.from_numpy(depth[None]) if depth is not None else torch.zeros(1, H, W),
             "has_depth": torch.tensor(depth is not None),
+            "seg": torch.from_numpy(seg),
+            "has_seg": torch.tensor(bool(sc.has_masks)),
             "scene_id": torch.tensor(sc.scene_id),
             "im_id": torch.tensor(im_id),
             "instances": inst,
@@ -456,7 +461,7 @@ def collate_bop(samples: list[dict]) -> dict[str, Any]:
     sizes = {tuple(s["rgb"].shape) for s in samples}
     if len(sizes) != 1:
         raise ValueError(f"collate_bop: images of one batch must share a size, got {sorted(sizes)}")
-    out: dict[str, Any] = {k: torch.stack([s[k] for s in samples]) for k in ("rgb", "K", "depth", "has_depth", "scene_id", "im_id")}
+    out: dict[str, Any] = {k: torch.stack([s[k] for s in samples]) for k in ("rgb", "K", "depth", "has_depth", "seg", "has_seg", "scene_id", "im_id")}
     insts = [(b, i) for b, s in enumerate(samples) for i in s["instances"]]
     keys = list(insts[0][1]) if insts else []
     out["inst"] = {k: torch.stack([i[k] for _, i in insts]) for k in keys}

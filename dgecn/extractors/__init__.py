@@ -1,6 +1,7 @@
 """2D-3D correspondence extractors and their common output, ``Correspondences``."""
 
 from .base import Correspondences
+from .dgecn import DGECNExtractor
 from .simulated import SimulatedExtractor
 
-__all__ = ["Correspondences", "SimulatedExtractor"]
+__all__ = ["Correspondences", "DGECNExtractor", "SimulatedExtractor"]

@@ -15,6 +15,7 @@ from .rotations import (
     rot6d_to_matrix,
     view_rotation,
 )
+from .roi import crop_rois, roi_box, roi_cell_to_image, roi_intrinsics
 from .sampling import farthest_point_sampling
 from .site import site_decode, site_encode
 from .symmetry import symmetry_transforms
@@ -24,12 +25,16 @@ __all__ = [
     "axis_angle_to_matrix",
     "backproject",
     "crop_intrinsics",
+    "crop_rois",
     "egocentric_to_allocentric",
     "farthest_point_sampling",
     "matrix_to_quaternion",
     "matrix_to_rot6d",
     "project",
     "quaternion_to_matrix",
+    "roi_box",
+    "roi_cell_to_image",
+    "roi_intrinsics",
     "rot6d_to_matrix",
     "site_decode",
     "site_encode",

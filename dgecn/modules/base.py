@@ -73,7 +73,8 @@ class PoseModule(LightningModule, abc.ABC):
         objects: ``obj_id -> ObjectModel`` of the dataset.
         optimizer: partial optimizer (``_partial_: true``), called with the trainable parameters.
         scheduler: partial LR scheduler, called with the optimizer, or ``None``.
-        scheduler_interval: ``step`` or ``epoch``: when the scheduler steps.
+        scheduler_interval: ``step`` or ``epoch``: when the scheduler steps; a ``step`` scheduler
+            is called with ``total_steps`` (the trainer's estimated stepping batches).
         loss_num_points: at most this many model points per object in L_p.
         symmetric_loss: minimise L_p over the objects' symmetries.
         max_skipped_steps: a run whose loss is non-finite this many steps in a row stops with
@@ -108,6 +109,7 @@ class PoseModule(LightningModule, abc.ABC):
         self.test_conditions: list[dict] = []
         self.test_summary: dict = {}
         self.test_results: list[dict] = []
+        self._fit_start: float | None = None
 
     # --------------------------------------------------------------- subclass API
     @property
@@ -159,6 +161,9 @@ class PoseModule(LightningModule, abc.ABC):
             self.log(f"train/{k}", v.detach() if k != "loss" else v, prog_bar=k == "loss", batch_size=n)
         return loss
 
+    def on_fit_start(self) -> None:
+        self._fit_start = time.perf_counter()
+
     # ------------------------------------------------------------------ metrics
     def _update(self, metric: PoseMetrics, est: PoseEstimate, targets: PoseTargets) -> None:
         metric.update(targets.obj_id, est.R.detach(), est.t.detach(), targets.R, targets.t, targets.K, est.valid)
@@ -178,6 +183,8 @@ class PoseModule(LightningModule, abc.ABC):
         self.log("val/add_mean", m["add_mean"], prog_bar=True)
         self.log("val/add_recall_0.1d", m["mean"]["ad_0.1d"], prog_bar=True)
         self.log("val/rep_recall_5px", m["mean"]["rep_5px"])
+        if self._fit_start is not None:  # for curves against wall time
+            self.log("val/elapsed_s", time.perf_counter() - self._fit_start)
         if len(m["per_object"]) > 1:
             for obj_id, row in m["per_object"].items():
                 self.log(f"val/add_recall_0.1d/{self._label(obj_id)}", row["ad_0.1d"])
@@ -251,5 +258,9 @@ class PoseModule(LightningModule, abc.ABC):
         opt = self.optimizer_factory(params=params)
         if self.scheduler_factory is None:
             return opt
-        sched = {"scheduler": self.scheduler_factory(optimizer=opt), "interval": self.scheduler_interval}
+        if self.scheduler_interval == "step":  # a per-step schedule is told the run's length
+            scheduler = self.scheduler_factory(optimizer=opt, total_steps=int(self.trainer.estimated_stepping_batches))
+        else:
+            scheduler = self.scheduler_factory(optimizer=opt)
+        sched = {"scheduler": scheduler, "interval": self.scheduler_interval}
         return {"optimizer": opt, "lr_scheduler": sched}

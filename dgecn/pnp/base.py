@@ -22,11 +22,13 @@ class PoseEstimate:
         R: ``(N, 3, 3)``.
         t: ``(N, 3)`` metres.
         valid: ``(N,)`` bool; ``False`` where the solver failed (R, t are then meaningless).
+        score: ``(N,)`` detection scores (the BOP results' ``score``), or ``None`` (= 1).
     """
 
     R: torch.Tensor
     t: torch.Tensor
     valid: torch.Tensor
+    score: torch.Tensor | None = None
 
 
 class PnPHead(nn.Module, abc.ABC):

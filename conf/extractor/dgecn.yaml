@@ -1,0 +1,33 @@
+# DGECN's extractor (paper 3.1-3.3): shared ResNet, FCN segmentation -> instances, depth net with
+# the DRN, KFA, dense fusion, per-cell keypoint offsets + confidences -> top-M hypotheses.
+# A partial: the model builds it for the dataset's objects.
+_target_: dgecn.extractors.DGECNExtractor
+_partial_: true
+num_groups: 9             # the FPS keypoints + the centre (data.num_keypoints + 1)
+num_hypotheses: 64        # per keypoint, handed to the PnP head
+backbone:
+  depth: 18               # 18 | 34 | 50 (torchvision names)
+  width: 0.5              # channel multiplier (1 = torchvision; profile=paper)
+fpn_channels: 64
+roi_size: 128             # zoom-in crop (pixels) ...
+out_size: 32              # ... and its correspondence grid (roi_size / 4)
+use_depth: true           # Table 4: the depth features G_d and G_l in the extractor
+depth:
+  min_depth: ${oc.select:data.depth_range.0,0.1}
+  max_depth: ${oc.select:data.depth_range.1,3.0}
+  tau: 0.1                # DRN: |D_A - D_B| > tau x mean -> uncertain
+  drn: remove             # remove (paper) | mean | off
+  loss: photometric       # photometric (self-supervised, neighbour views) | supervised (GT depth) | both
+  smoothness: 1.0e-3      # edge-aware smoothness weight (Monodepth2)
+kfa:
+  k: 8
+  channels: 32
+  hidden: 32
+  scale: 0.05             # metres per unit of the neighbours' relative positions
+depth_channels: 32
+fuse_channels: 64
+conf_scale: 1.0           # confidence target exp(-error / conf_scale), grid cells
+seg_gamma: 2.0            # focal loss
+min_area: 4               # smallest instance, stride-4 cells
+pad_scale: ${oc.select:data.pad_scale,1.5}
+mask_threshold: 0.5

@@ -1,0 +1,28 @@
+# DGECN end to end: L = l1 L_d + l2 L_s + l3 L_k + l4 L_p (paper eq. 3).
+# The paper gives no lambda values. Ours: L_s (focal, ~0.1-1) and L_d (photometric, ~0.1-0.3)
+# at 1; L_k is a distance in grid cells (~1-20), at 0.1 so it does not drown the others;
+# L_p in metres (~0.01-1) at 1, switched on after pose_from_step steps, when the hypotheses have
+# started to make sense (a head trained on noise at the start only slows the extractor down).
+_target_: dgecn.modules.DGECN
+extractor: ${extractor}
+head: ${pnp}
+lambdas:
+  depth: 1.0
+  seg: 1.0
+  kp: 0.1
+  pose: 1.0
+pose_from_step: 200
+test_instances: pred      # pred (segmentation) | gt (isolates the pose stage)
+loss_num_points: 500
+symmetric_loss: true
+optimizer:
+  _target_: torch.optim.AdamW
+  _partial_: true
+  lr: 1.0e-3
+  weight_decay: 1.0e-4
+scheduler_interval: step
+scheduler:                # per step: warm-up, then cosine to 1 % (total_steps from the trainer)
+  _target_: dgecn.modules.schedules.warmup_cosine
+  _partial_: true
+  warmup: 0.05
+  floor: 0.01

@@ -1,0 +1,262 @@
+"""``extractor=dgecn``: DGECN's correspondence extractor (paper sections 3.1-3.3, Fig. 2).
+
+Full image: the shared ResNet backbone, an FPN to stride 4, the FCN segmentation (object
+classes + background; it yields the instances at test time, no GT used) and the depth network
+with the DRN (two decoders, uncertain pixels removed from the depth features).
+
+Per instance (RoI): the same backbone and FPN on the ``roi_size`` zoom-in crop give the RGB
+features G_r on an ``out_size`` grid; the DRN depth of the RoI (nearest-sampled, so removed
+pixels stay removed) back-projected with the RoI's intrinsics gives the depth features G_d (a
+small CNN on the RoI point cloud, relative to its median depth) and, through KFA, the local
+features G_l; a dense fusion (1x1 + 3x3 convolutions on [G_r, G_d, G_l]) feeds the
+correspondence head: per cell and keypoint (``num_groups``: the FPS keypoints + the centre) a
+2D offset to the keypoint and a confidence (SegDriven-style, Hu et al. 2019).
+
+Hypotheses: per keypoint the ``num_hypotheses`` cells with the highest confidence x mask
+probability among the cells the segmentation assigns to the object; x2d = cell + offset in
+image pixels (differentiable, so L_p reaches the network), x3d = the keypoint, weight = that
+score, feat = the camera-frame point of the cell from the DRN depth (0 where removed) + its RGB.
+
+Our reading where the paper is silent (documented, not the authors' code, which has no KFA and
+no DRN): the backbone is shared by the full image and the RoIs (one network, as the CPU budget
+needs); the depth features are computed from the depth detached from L_k/L_p (the depth is
+trained by L_d alone); the confidence is trained towards ``exp(-error / conf_scale)`` of each
+cell's hypothesis error (SegDriven) as part of L_k's term.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from ..geometry import backproject, crop_rois, project, roi_cell_to_image, roi_intrinsics, transform
+from ..losses import confidence_loss, focal_loss, keypoint_loss, photometric_loss, smoothness_loss, supervised_depth_loss
+from ..nets import FPNDecoder, ResNet
+from ..nets.depth import DepthNet
+from ..nets.kfa import KNNFeatureAggregation
+from ..nets.segmentation import SegmentationHead, instances_from_segmentation
+from ..objects import ObjectModel
+from .base import Correspondences
+
+__all__ = ["DGECNExtractor", "IMAGENET_MEAN", "IMAGENET_STD"]
+
+IMAGENET_MEAN = (0.485, 0.456, 0.406)
+IMAGENET_STD = (0.229, 0.224, 0.225)
+
+
+def _conv_bn(cin: int, cout: int, k: int = 3) -> nn.Sequential:
+    return nn.Sequential(nn.Conv2d(cin, cout, k, padding=k // 2, bias=False), nn.BatchNorm2d(cout), nn.ReLU(inplace=True))
+
+
+class DGECNExtractor(nn.Module):
+    """The DGECN extractor. Built by the module with the dataset's objects (the config is a
+    ``_partial_``): ``DGECNExtractor(objects=..., **config)``.
+
+    Args:
+        objects: ``obj_id -> ObjectModel`` with ``keypoints (G, 3)`` (FPS + centre).
+        num_groups: keypoints predicted (the first ``num_groups`` of each object's keypoints).
+        num_hypotheses: hypotheses per keypoint handed to the PnP head.
+        backbone: ``ResNet`` arguments (``depth``, ``width``).
+        fpn_channels: FPN width (the RGB feature G_r).
+        roi_size: zoom-in crop side (pixels); out_size: the correspondence grid (= roi_size / 4).
+        use_depth: use the depth features G_d and G_l (Table 4's extractor switch).
+        depth: ``DepthNet`` arguments plus ``loss`` (photometric | supervised | both) and
+            ``smoothness`` (its weight, Monodepth2's 1e-3).
+        kfa: ``KNNFeatureAggregation`` arguments.
+        depth_channels, fuse_channels: widths of G_d and the fused feature.
+        conf_scale: the confidence target's error scale, in grid cells.
+        seg_gamma: focal loss exponent; min_area: smallest instance (stride-4 cells);
+        pad_scale: RoI side = pad_scale x the predicted box's longer side.
+        mask_threshold: a cell belongs to the object when its class probability exceeds this.
+    """
+
+    trains = True
+    differentiable = True
+
+    def __init__(
+        self,
+        objects: Mapping[int, ObjectModel],
+        num_groups: int = 9,
+        num_hypotheses: int = 64,
+        backbone: Mapping | None = None,
+        fpn_channels: int = 64,
+        roi_size: int = 128,
+        out_size: int = 32,
+        use_depth: bool = True,
+        depth: Mapping | None = None,
+        kfa: Mapping | None = None,
+        depth_channels: int = 32,
+        fuse_channels: int = 64,
+        conf_scale: float = 1.0,
+        seg_gamma: float = 2.0,
+        min_area: int = 4,
+        pad_scale: float = 1.5,
+        mask_threshold: float = 0.5,
+    ) -> None:
+        super().__init__()
+        if roi_size != 4 * out_size:
+            raise ValueError(f"extractor.roi_size must be 4 x extractor.out_size (the FPN's stride), got {roi_size} and {out_size}")
+        ids = sorted(int(i) for i in objects)
+        short = [i for i in ids if objects[i].keypoints is None or objects[i].keypoints.shape[0] < num_groups]
+        if short:
+            raise ValueError(f"extractor.num_groups={num_groups}: objects {short} have fewer keypoints (data.num_keypoints + the centre)")
+        self.num_groups, self.num_hypotheses = int(num_groups), int(num_hypotheses)
+        self.roi_size, self.out_size, self.use_depth = int(roi_size), int(out_size), bool(use_depth)
+        self.conf_scale, self.seg_gamma, self.min_area = float(conf_scale), float(seg_gamma), int(min_area)
+        self.pad_scale, self.mask_threshold = float(pad_scale), float(mask_threshold)
+        depth = dict(depth or {})
+        self.depth_loss_mode = depth.pop("loss", "photometric")
+        self.smoothness = float(depth.pop("smoothness", 1e-3))
+        if self.depth_loss_mode not in ("photometric", "supervised", "both"):
+            raise ValueError(f"extractor.depth.loss must be photometric|supervised|both, got {self.depth_loss_mode!r}")
+        self.register_buffer("obj_ids", torch.tensor(ids, dtype=torch.long), persistent=False)
+        lut = torch.zeros(max(ids) + 1, dtype=torch.long)
+        lut[torch.tensor(ids)] = torch.arange(1, len(ids) + 1)
+        self.register_buffer("class_of", lut, persistent=False)  # obj_id -> class (0 = background)
+        self.register_buffer("keypoints", torch.stack([objects[i].keypoints[:num_groups].float() for i in ids]), persistent=False)
+        self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
+        self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
+
+        self.backbone = ResNet(**dict(backbone or {}))
+        self.fpn = FPNDecoder(self.backbone.channels, fpn_channels)
+        self.seg_head = SegmentationHead(fpn_channels, len(ids))
+        self.depth_net = DepthNet(self.backbone.channels, **depth) if use_depth else None
+        self.kfa = KNNFeatureAggregation(**dict(kfa or {})) if use_depth else None
+        self.depth_feat = nn.Sequential(_conv_bn(4, depth_channels), _conv_bn(depth_channels, depth_channels)) if use_depth else None
+        fused_in = fpn_channels + (depth_channels + self.kfa.channels if use_depth else 0)
+        self.fuse = nn.Sequential(_conv_bn(fused_in, fuse_channels, 1), _conv_bn(fuse_channels, fuse_channels))
+        self.corr_head = nn.Sequential(_conv_bn(fuse_channels, fuse_channels), nn.Conv2d(fuse_channels, 3 * num_groups, 1))
+
+    # ------------------------------------------------------------------ helpers
+    def _normalise(self, rgb: torch.Tensor) -> torch.Tensor:
+        return (rgb - self.mean) / self.std
+
+    def keypoints_of(self, obj_id: torch.Tensor) -> torch.Tensor:
+        """``(n, G, 3)`` metres: the 3D keypoints of each instance's object."""
+        return self.keypoints[self.class_of[obj_id] - 1]
+
+    @staticmethod
+    def gt_rois(batch: dict) -> dict[str, torch.Tensor]:
+        """The datamodule's RoIs of the GT instances (dynamic zoom-in in training)."""
+        inst = batch["inst"]
+        return {"image_index": batch["inst_image"], "obj_id": inst["obj_id"], "roi_center": inst["roi_center"],
+                "roi_scale": inst["roi_scale"], "score": torch.ones_like(inst["roi_scale"])}
+
+    @torch.no_grad()
+    def predicted_rois(self, outputs: dict) -> dict[str, torch.Tensor]:
+        """Instances from the segmentation of ``forward_image``'s outputs (no GT)."""
+        prob = outputs["seg_logits"].softmax(1)
+        inst = instances_from_segmentation(prob, self.obj_ids, stride=4.0, min_area=self.min_area, pad_scale=self.pad_scale)
+        return {k: inst[k] for k in ("image_index", "obj_id", "roi_center", "roi_scale", "score")}
+
+    # ------------------------------------------------------------------ forward
+    def forward_image(self, batch: dict) -> dict[str, torch.Tensor]:
+        """Full-image outputs: ``seg_logits (B, C+1, H/4, W/4)`` and, with depth, the DepthNet's."""
+        rgb = batch["rgb"]
+        feats = self.backbone(self._normalise(rgb))
+        out = {"seg_logits": self.seg_head(self.fpn(feats))}
+        if self.depth_net is not None:
+            out |= self.depth_net(feats, tuple(rgb.shape[-2:]))
+        return out
+
+    def forward_rois(self, batch: dict, image_out: dict, rois: dict) -> dict[str, torch.Tensor]:
+        """Per-RoI maps on the ``out_size`` grid: offsets, confidences, mask probability, points."""
+        idx, center, side = rois["image_index"], rois["roi_center"], rois["roi_scale"]
+        n, R = idx.shape[0], self.out_size
+        crop = crop_rois(batch["rgb"], idx, center, side, self.roi_size)
+        g_r = self.fpn(self.backbone(self._normalise(crop)))  # (n, C, R, R)
+        K_out = roi_intrinsics(batch["K"][idx], center, side, R)
+        out = {"K_out": K_out, "rgb_out": crop_rois(batch["rgb"], idx, center, side, R)}
+        if self.use_depth:
+            d = crop_rois(image_out["depth"].detach(), idx, center, side, R, mode="nearest")  # 0 = removed by the DRN
+            pts = backproject(d, K_out)  # (n, 3, R, R)
+            valid = d[:, 0] > 0
+            zmed = torch.stack([z[v].median() if v.any() else z.new_tensor(1.0) for z, v in zip(d[:, 0], valid)])
+            rel = torch.cat((pts[:, :2] / zmed.view(n, 1, 1, 1), (pts[:, 2:] - zmed.view(n, 1, 1, 1)) / zmed.view(n, 1, 1, 1)), 1)
+            g_d = self.depth_feat(torch.cat((rel * valid[:, None], valid[:, None].to(rel)), 1))
+            g_l = self.kfa(pts, valid)
+            fused = self.fuse(torch.cat((g_r, g_d, g_l), 1))
+            out["points"] = pts * valid[:, None]
+        else:
+            fused = self.fuse(g_r)
+            out["points"] = torch.zeros(n, 3, R, R, device=crop.device, dtype=crop.dtype)
+        raw = self.corr_head(fused).view(n, self.num_groups, 3, R, R)
+        u = torch.arange(R, device=crop.device, dtype=crop.dtype)
+        cell = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
+        out["kp_cells"] = cell + raw[:, :, :2].permute(0, 1, 3, 4, 2) * R  # (n, G, R, R, 2) grid cells
+        out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
+        prob = image_out["seg_logits"].softmax(1)
+        cls = self.class_of[rois["obj_id"]]
+        mask_prob = crop_rois(prob, idx, center, side, R, stride=4.0)  # (n, C+1, R, R); the map is at stride 4
+        out["mask_prob"] = mask_prob.gather(1, cls.view(n, 1, 1, 1).expand(n, 1, R, R))[:, 0]
+        return out
+
+    def forward(self, batch: dict, rois: dict | None = None) -> dict:
+        """``{"image": forward_image(...), "rois": the RoIs, "roi": forward_rois(...)}``; ``rois``
+        default to the GT instances' RoIs (training)."""
+        image_out = self.forward_image(batch)
+        rois = self.gt_rois(batch) if rois is None else rois
+        return {"image": image_out, "rois": rois, "roi": self.forward_rois(batch, image_out, rois)}
+
+    # ------------------------------------------------------------------ losses
+    def losses(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
+        """Unweighted terms ``loss_depth`` (with depth), ``loss_seg``, ``loss_kp`` (L_k + the
+        confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs."""
+        img, roi, rois = outputs["image"], outputs["roi"], outputs["rois"]
+        terms: dict[str, torch.Tensor] = {}
+        if self.depth_net is not None:
+            terms["loss_depth"] = self._depth_loss(img, batch)
+        # L_s at the cell centres of the stride-4 map (classes: 0 background, 1.. objects)
+        seg = batch["seg"][:, 2::4, 2::4][:, : img["seg_logits"].shape[2], : img["seg_logits"].shape[3]]
+        target = self.class_of[seg.clamp(0, self.class_of.numel() - 1)] * (seg < self.class_of.numel())
+        ignore = ~batch["has_seg"].view(-1, 1, 1).expand_as(target)
+        terms["loss_seg"] = focal_loss(img["seg_logits"], target, self.seg_gamma, ignore)
+        # L_k on the cells of the object's visible mask (GT), in grid cells
+        inst = batch["inst"]
+        kp_gt = project(transform(self.keypoints_of(rois["obj_id"]), inst["R"], inst["t"]), roi["K_out"])  # (n, G, 2)
+        R = self.out_size
+        vis = (batch["seg"][rois["image_index"]] == rois["obj_id"].view(-1, 1, 1)).to(kp_gt.dtype)[:, None]
+        mask = crop_rois(vis, torch.arange(vis.shape[0], device=vis.device), rois["roi_center"], rois["roi_scale"], R, mode="nearest")[:, 0] > 0.5
+        mask &= batch["has_seg"][rois["image_index"]].view(-1, 1, 1)
+        dist = keypoint_loss(roi["kp_cells"], kp_gt, mask)
+        terms["loss_kp_dist"] = dist.detach()
+        terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
+        return terms
+
+    def _depth_loss(self, img: dict, batch: dict) -> torch.Tensor:
+        total = 0.0
+        for k in ("a", "b"):
+            depth, disp = img[f"depth_{k}"], img[f"disp_{k}"]
+            if self.depth_loss_mode in ("photometric", "both"):
+                total = total + photometric_loss(batch["rgb"], depth, batch["K"], batch["neighbours_rgb"], batch["neighbours_T"],
+                                                 batch["neighbours_valid"]) + self.smoothness * smoothness_loss(disp, batch["rgb"])
+            if self.depth_loss_mode in ("supervised", "both"):
+                total = total + supervised_depth_loss(depth, batch["depth"], batch["has_depth"])
+        return total / 2
+
+    # ---------------------------------------------------------- correspondences
+    def correspondences(self, outputs: dict, batch: dict) -> Correspondences:
+        """Top-``num_hypotheses`` cells per keypoint inside the predicted mask (differentiable in x2d)."""
+        roi, rois = outputs["roi"], outputs["rois"]
+        n, G, R = roi["conf"].shape[0], self.num_groups, self.out_size
+        M = min(self.num_hypotheses, R * R)
+        inside = roi["mask_prob"] > self.mask_threshold  # (n, R, R)
+        score = (roi["conf"] * roi["mask_prob"][:, None]).masked_fill(~inside[:, None], -1.0).flatten(2)  # (n, G, RR)
+        top = score.topk(M, dim=-1).indices  # (n, G, M)
+        kp = roi["kp_cells"].flatten(2, 3)  # (n, G, RR, 2)
+        x_cells = torch.gather(kp, 2, top[..., None].expand(n, G, M, 2))
+        x2d = roi_cell_to_image(x_cells, rois["roi_center"], rois["roi_scale"], R)
+        sel = lambda t: torch.gather(t.flatten(1)[:, None].expand(n, G, R * R), 2, top)  # noqa: E731 - (n, R, R) -> (n, G, M)
+        valid = sel(inside.to(score.dtype)) > 0.5
+        weight = torch.gather(score, 2, top).clamp_min(0.0)
+        feat = torch.stack([sel(roi["points"][:, c]) for c in range(3)] + [sel(roi["rgb_out"][:, c]) for c in range(3)], -1)
+        x3d = self.keypoints_of(rois["obj_id"])[:, :, None].expand(n, G, M, 3).contiguous()
+        maps = torch.cat((roi["kp_cells"].permute(0, 1, 4, 2, 3).reshape(n, 2 * G, R, R) / R, roi["conf"]), 1)
+        return Correspondences(
+            x2d=x2d, x3d=x3d, weight=weight, valid=valid, K=batch["K"][rois["image_index"]],
+            roi_center=rois["roi_center"], roi_scale=rois["roi_scale"], obj_id=rois["obj_id"], feat=feat,
+            maps=maps, mask=inside, site_out_res=float(R),
+        )

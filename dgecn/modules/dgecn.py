@@ -1,0 +1,128 @@
+"""``DGECN``: the composite module, image to pose, ``L = l1 L_d + l2 L_s + l3 L_k + l4 L_p``."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Mapping
+
+import torch
+from torch import nn
+
+from ..extractors.base import Correspondences
+from ..objects import ObjectModel
+from ..pnp.base import PnPHead, PoseEstimate
+from .base import PoseModule, pose_targets
+
+__all__ = ["DGECN", "match_instances"]
+
+log = logging.getLogger(__name__)
+
+LAMBDA_KEYS = ("depth", "seg", "kp", "pose")
+
+
+def match_instances(t_image: torch.Tensor, t_obj: torch.Tensor, p_image: torch.Tensor, p_obj: torch.Tensor, p_score: torch.Tensor) -> torch.Tensor:
+    """For each target instance ``(image, obj_id)`` the row of the best-scored predicted
+    instance of that object in that image, or -1 (a missed instance). ``(N,)`` long."""
+    same = (t_image[:, None] == p_image[None]) & (t_obj[:, None] == p_obj[None])  # (N, m)
+    if same.numel() == 0:
+        return torch.full_like(t_image, -1)
+    scored = torch.where(same, p_score[None].expand_as(same), torch.full_like(same, -1.0, dtype=p_score.dtype))
+    best = scored.argmax(1)
+    return torch.where(same.any(1), best, torch.full_like(best, -1))
+
+
+class DGECN(PoseModule):
+    """Image to pose: an extractor (``extractor=dgecn``) and a PnP head, trained end to end.
+
+    Training uses the GT instances' RoIs (the datamodule's dynamic zoom-in); validation and test
+    find the instances with the extractor's segmentation (``test_instances=pred``) or take the
+    GT ones (``gt``, to isolate the pose stage). Every instance of an image goes through one
+    forward. A GT instance with no predicted instance of its object counts as a failure.
+
+    Args:
+        extractor: the extractor, or a partial of it called with ``objects`` (its config is a
+            ``_partial_``: it is built for the dataset's objects).
+        head: the PnP head.
+        objects: ``obj_id -> ObjectModel``.
+        lambdas: ``{depth, seg, kp, pose}``: the weights l1..l4 of L_d, L_s, L_k, L_p (the paper
+            gives no values; see conf/model/dgecn.yaml). ``pose`` is used as 0 for a head that
+            is not differentiable (RANSAC-EPnP): the extractor then trains on its own losses.
+        pose_from_step: L_p is added from this training step on (the head first sees
+            correspondences that have started to make sense).
+        test_instances: ``pred`` or ``gt``.
+        **base: ``PoseModule`` arguments.
+    """
+
+    def __init__(
+        self,
+        extractor: nn.Module | Callable[..., nn.Module],
+        head: PnPHead,
+        objects: Mapping[int, ObjectModel],
+        lambdas: Mapping[str, float] | None = None,
+        pose_from_step: int = 0,
+        test_instances: str = "pred",
+        **base,
+    ) -> None:
+        super().__init__(objects, **base)
+        self.save_hyperparameters(ignore=["extractor", "head", "objects", "optimizer", "scheduler"], logger=False)
+        self.extractor = extractor if isinstance(extractor, nn.Module) else extractor(objects=self.objects)
+        self.head = head
+        lam = dict(lambdas or {})
+        unknown = sorted(set(lam) - set(LAMBDA_KEYS))
+        if unknown:
+            raise ValueError(f"model.lambdas: unknown keys {unknown}; expected {list(LAMBDA_KEYS)}")
+        self.lambdas = {k: float(lam.get(k, 1.0)) for k in LAMBDA_KEYS}
+        bad = {k: v for k, v in self.lambdas.items() if not v >= 0}
+        if bad:
+            raise ValueError(f"model.lambdas must be >= 0, got {bad}")
+        if not head.differentiable and self.lambdas["pose"] > 0:
+            log.info("pnp head %s is not differentiable: lambda4 (pose) = 0, the extractor trains on L_d, L_s, L_k", type(head).__name__)
+            self.lambdas["pose"] = 0.0
+        if test_instances not in ("pred", "gt"):
+            raise ValueError(f"model.test_instances must be pred or gt, got {test_instances!r}")
+        self.test_instances, self.pose_from_step = test_instances, int(pose_from_step)
+
+    @property
+    def trains(self) -> bool:
+        return True
+
+    # ------------------------------------------------------------------ train
+    def training_losses(self, batch: dict) -> dict[str, torch.Tensor]:
+        out = self.extractor(batch)
+        terms = self.extractor.losses(out, batch)
+        lam = self.lambdas
+        loss = lam["seg"] * terms["loss_seg"] + lam["kp"] * terms["loss_kp"]
+        if "loss_depth" in terms:
+            loss = loss + lam["depth"] * terms["loss_depth"]
+        if lam["pose"] > 0 and self.global_step >= self.pose_from_step:
+            est = self.head(self.extractor.correspondences(out, batch))
+            terms["loss_pose"] = self.pose_loss(est, pose_targets(batch))
+            loss = loss + lam["pose"] * terms["loss_pose"]
+        terms["loss"] = loss
+        return terms
+
+    # --------------------------------------------------------------- inference
+    def correspondences(self, batch: dict) -> Correspondences:
+        """The correspondences of the GT instances (one row per ``pose_targets`` row)."""
+        return self.extractor.correspondences(self.extractor(batch), batch)
+
+    def estimate(self, batch: dict) -> PoseEstimate:
+        targets = pose_targets(batch)
+        n = targets.obj_id.shape[0]
+        image_out = self.extractor.forward_image(batch)
+        rois = self.extractor.gt_rois(batch) if self.test_instances == "gt" else self.extractor.predicted_rois(image_out)
+        dev = targets.R.device
+        R = torch.eye(3, device=dev).repeat(n, 1, 1)
+        t = torch.zeros(n, 3, device=dev)
+        valid = torch.zeros(n, dtype=torch.bool, device=dev)
+        score = torch.zeros(n, device=dev)
+        if rois["obj_id"].numel() == 0:  # nothing found in these images: every instance is a failure
+            return PoseEstimate(R, t, valid, score)
+        out = {"image": image_out, "rois": rois, "roi": self.extractor.forward_rois(batch, image_out, rois)}
+        est = self.head(self.extractor.correspondences(out, batch))
+        row = match_instances(batch["inst_image"], targets.obj_id, rois["image_index"], rois["obj_id"], rois["score"])
+        hit = row >= 0
+        R[hit], t[hit] = est.R[row[hit]].to(R.dtype), est.t[row[hit]].to(t.dtype)
+        valid[hit] = est.valid[row[hit]]
+        score[hit] = rois["score"][row[hit]].to(score.dtype)
+        return PoseEstimate(R, t, valid, score)

@@ -1,0 +1,228 @@
+"""The DGECN network: RoI crops, depth (L_d, DRN), segmentation -> instances, KFA, L_s, L_k,
+the extractor's correspondences and the composite module."""
+
+import numpy as np
+import pytest
+import torch
+
+from datamodules.bop import BOPDataModule
+from datamodules.crops import crop_affine, crop_image
+from dgecn.extractors import DGECNExtractor
+from dgecn.geometry import crop_rois, roi_cell_to_image, roi_intrinsics
+from dgecn.losses import focal_loss, keypoint_loss, photometric_loss
+from dgecn.modules import DGECN, match_instances, pose_targets
+from dgecn.nets import KNNFeatureAggregation, drn_refine, instances_from_segmentation
+from dgecn.pnp import DGPnP, RansacEPnP
+
+from .synth_fixture import tiny_synth_root
+
+SMALL = dict(backbone={"depth": 18, "width": 0.25}, fpn_channels=16, roi_size=64, out_size=16, depth_channels=8, fuse_channels=16,
+             kfa={"k": 4, "channels": 8, "hidden": 8}, depth={"min_depth": 0.2, "max_depth": 1.2}, num_hypotheses=16)
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    return tiny_synth_root(tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def dm(root):
+    dm = BOPDataModule(root=str(root), batch_size=2, augment=None, num_neighbours=2)
+    dm.setup("fit")
+    return dm
+
+
+@pytest.fixture(scope="module")
+def batch(dm):
+    return next(iter(dm.val_dataloader()))
+
+
+# ------------------------------------------------------------------ RoIs
+def test_roi_crop_and_intrinsics_equal_the_datamodule_crop():
+    rng = np.random.default_rng(0)
+    img = rng.random((60, 80, 3)).astype(np.float32)
+    c, s = np.array([41.3, 27.8]), 37.5
+    A = crop_affine(c, s, 32)
+    ref = crop_image(img, A, 32)
+    center, side = torch.tensor([c], dtype=torch.float32), torch.tensor([s], dtype=torch.float32)
+    got = crop_rois(torch.from_numpy(img.transpose(2, 0, 1))[None], torch.tensor([0]), center, side, 32)[0].numpy().transpose(1, 2, 0)
+    assert np.abs(ref - got)[1:-1, 1:-1].max() < 1e-5  # the border differs only where the crop leaves the image
+    K = np.array([[100.0, 0, 40], [0, 100, 30], [0, 0, 1]])
+    assert np.allclose(roi_intrinsics(torch.tensor(K[None]), center.double(), side.double(), 32)[0].numpy(), A @ K)
+    # a stride-4 map of the same image crops to the same place: on a linear ramp the 4x4 mean is
+    # the value at the cell centre, so both crops agree exactly inside the image
+    v, u = np.mgrid[0:60, 0:80].astype(np.float32)
+    ramp = torch.from_numpy(0.01 * u + 0.02 * v)[None, None]
+    fine = crop_rois(ramp, torch.tensor([0]), center, side, 32)
+    coarse = crop_rois(torch.nn.functional.avg_pool2d(ramp, 4), torch.tensor([0]), center, side, 32, stride=4.0)
+    assert (coarse - fine)[..., 4:-4, 4:-4].abs().max() < 1e-4
+    # crop pixel u shows image point x1 + u side / out
+    uv = torch.tensor([[[0.0, 0.0], [32.0, 16.0]]])
+    assert torch.allclose(roi_cell_to_image(uv, center, side, 32), torch.tensor([[[c[0] - s / 2, c[1] - s / 2], [c[0] + s / 2, c[1]]]], dtype=torch.float32))
+
+
+# ------------------------------------------------------------------ depth
+def test_the_photometric_loss_prefers_the_true_depth(batch):
+    """Warping the neighbour views with the GT depth explains the image better than any
+    perturbed depth (scaled or noisy) on real synth views."""
+    assert batch["neighbours_valid"].all()
+    gt = batch["depth"].clone()
+    gt[gt == 0] = 2.0  # no GT depth: far away
+    args = (batch["K"], batch["neighbours_rgb"], batch["neighbours_T"], batch["neighbours_valid"])
+    loss_gt = photometric_loss(batch["rgb"], gt, *args)
+    torch.manual_seed(0)
+    for wrong in (gt * 0.85, gt * 1.15, gt * torch.exp(0.1 * torch.randn_like(gt))):
+        assert loss_gt < 0.5 * photometric_loss(batch["rgb"], wrong, *args)
+
+
+def test_drn_removes_replaces_or_keeps_the_uncertain_pixels():
+    a = torch.tensor([1.0, 1.0, 2.0, 1.0]).view(1, 1, 2, 2)
+    b = torch.tensor([1.02, 1.5, 2.0, 0.98]).view(1, 1, 2, 2)  # pixel 1 disagrees by ~40 %
+    d, unc = drn_refine(a, b, tau=0.1, mode="remove")
+    assert unc.flatten().tolist() == [False, True, False, False] and d.flatten()[1] == 0
+    d, _ = drn_refine(a, b, tau=0.1, mode="mean")
+    certain = torch.tensor([1.01, 2.0, 0.99])
+    assert torch.allclose(d.flatten()[1], certain.mean())
+    d, unc = drn_refine(a, b, tau=0.1, mode="off")
+    assert not unc.any() and torch.allclose(d, (a + b) / 2)
+    with pytest.raises(ValueError, match="remove|mean|off"):
+        drn_refine(a, b, 0.1, "median")
+
+
+# ------------------------------------------------------------- segmentation
+def test_instances_from_segmentation_boxes_scores_and_nothing_found():
+    prob = torch.zeros(2, 3, 8, 10)
+    prob[:, 0] = 1.0
+    prob[0, 0, 2:4, 3:7], prob[0, 2, 2:4, 3:7] = 0.1, 0.9  # class 2 at rows 2-3, cols 3-6
+    prob[0, 0, 6, 0], prob[0, 2, 6, 0] = 0.2, 0.8  # a 1-cell speck of the same class: not the instance
+    inst = instances_from_segmentation(prob, torch.tensor([5, 9]), stride=4.0, min_area=2, pad_scale=1.5)
+    assert inst["obj_id"].tolist() == [9] and inst["image_index"].tolist() == [0]
+    assert inst["bbox"][0].tolist() == [12.0, 8.0, 16.0, 8.0]  # cells 3..6 x 2..3 in pixels
+    assert inst["roi_scale"][0].item() == pytest.approx(24.0) and inst["score"][0].item() == pytest.approx(0.9)
+    empty = instances_from_segmentation(prob[1:], torch.tensor([5, 9]), stride=4.0)
+    assert empty["obj_id"].numel() == 0 and empty["roi_center"].shape == (0, 2)
+
+
+def test_focal_loss_is_cross_entropy_at_gamma_0_and_discounts_easy_pixels():
+    torch.manual_seed(0)
+    logits, target = torch.randn(2, 4, 5, 5), torch.randint(0, 4, (2, 5, 5))
+    ce = torch.nn.functional.cross_entropy(logits, target)
+    assert torch.allclose(focal_loss(logits, target, gamma=0.0), ce)
+    easy = torch.zeros(1, 2, 1, 2)
+    easy[0, 1, 0, 0], easy[0, 1, 0, 1] = 4.0, 0.0  # pixel 0 confidently right, pixel 1 unsure
+    per = [focal_loss(easy[..., i:i + 1], torch.ones(1, 1, 1, dtype=torch.long), gamma=2.0).item() for i in range(2)]
+    ce_per = [torch.nn.functional.cross_entropy(easy[..., i:i + 1], torch.ones(1, 1, 1, dtype=torch.long)).item() for i in range(2)]
+    assert per[0] / ce_per[0] < 0.01 and per[1] / ce_per[1] == pytest.approx(0.25)
+    ignore = torch.ones(2, 5, 5, dtype=torch.bool)
+    ignore[0, 0, 0] = False
+    assert torch.allclose(focal_loss(logits, target, 0.0, ignore), torch.nn.functional.cross_entropy(logits[:1, :, :1, :1], target[:1, :1, :1]))
+
+
+def test_keypoint_loss_is_the_mean_hypothesis_distance_over_the_mask():
+    kp = torch.zeros(1, 2, 2, 2, 2)
+    kp[0, 0, 0, 0] = torch.tensor([3.0, 4.0])  # 5 from the GT (0, 0)
+    mask = torch.tensor([[[True, False], [False, False]]])
+    assert keypoint_loss(kp, torch.zeros(1, 2, 2), mask).item() == pytest.approx((5.0 + 0.0) / 2)
+
+
+# -------------------------------------------------------------------- KFA
+def test_kfa_depends_on_the_3d_neighbourhood_only():
+    torch.manual_seed(0)
+    kfa = KNNFeatureAggregation(k=4, channels=8, hidden=8).eval()
+    pts = torch.rand(1, 3, 6, 6) * 0.1 + torch.tensor([0.0, 0.0, 0.6]).view(1, 3, 1, 1)
+    valid = torch.ones(1, 6, 6, dtype=torch.bool)
+    valid[0, 0, 0] = False
+    f = kfa(pts, valid)
+    assert f.shape == (1, 8, 6, 6) and f[0, :, 0, 0].abs().sum() == 0  # no depth: no local feature
+    # a pixel without depth is nobody's neighbour: moving it changes nothing
+    moved = pts.clone()
+    moved[0, :, 0, 0] = pts[0, :, 1, 1] + 1e-4
+    assert torch.allclose(kfa(moved, valid), f, atol=1e-6)
+    # moving the whole cloud sideways (relative positions kept, same depths) changes nothing
+    assert torch.allclose(kfa(pts + torch.tensor([0.03, -0.02, 0.0]).view(1, 3, 1, 1), valid), f, atol=1e-5)
+    # but changing the local geometry does
+    bent = pts.clone()
+    bent[0, 2, 2:4, 2:4] += 0.05
+    assert not torch.allclose(kfa(bent, valid)[0, :, 3, 3], f[0, :, 3, 3], atol=1e-4)
+
+
+# ---------------------------------------------------------------- extractor
+def test_extractor_correspondences_contract_and_gradients(dm, batch):
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "mask_threshold": 0.1})
+    with torch.no_grad():  # every object class at ~1/C > 0.1 everywhere: every RoI cell is an object cell
+        ext.seg_head.net[-1].weight.zero_()
+        ext.seg_head.net[-1].bias.copy_(torch.tensor([-5.0] + [5.0] * len(dm.objects)))
+    out = ext(batch)
+    corr = ext.correspondences(out, batch)
+    n = batch["inst_image"].numel()
+    assert corr.x2d.shape == (n, 9, 16, 2) and corr.feat.shape == (n, 9, 16, 6)
+    assert corr.valid.any(-1).all()  # every keypoint of every instance has hypotheses ...
+    rgb_sum = corr.feat[..., 3:].sum(-1)
+    assert (rgb_sum[corr.valid] > 0).all()  # ... from cells inside the image (outside, the crop is 0)
+    assert corr.maps.shape == (n, 27, 16, 16) and corr.mask.shape == (n, 16, 16)
+    assert torch.equal(corr.x3d[:, :, 0], torch.stack([dm.objects[int(o)].keypoints[:9] for o in batch["inst"]["obj_id"]]))
+    # hypotheses lie where the offsets put them, in image pixels, and carry their depth
+    assert (corr.feat[..., 2] >= 0).all() and (corr.weight >= 0).all() and (corr.weight <= 1).all()
+    corr.x2d.sum().backward(retain_graph=True)
+    assert ext.corr_head[-1].weight.grad.abs().sum() > 0 and ext.backbone.conv1.weight.grad.abs().sum() > 0
+    terms = ext.losses(out, batch)
+    assert set(terms) == {"loss_depth", "loss_seg", "loss_kp", "loss_kp_dist"} and all(torch.isfinite(v) for v in terms.values())
+
+
+def test_extractor_without_depth_and_bad_options(dm, batch):
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "use_depth": False})
+    assert ext.depth_net is None and ext.kfa is None
+    out = ext(batch)
+    assert "depth" not in out["image"] and "loss_depth" not in ext.losses(out, batch)
+    assert (ext.correspondences(out, batch).feat[..., :3] == 0).all()
+    with pytest.raises(ValueError, match="roi_size must be 4 x"):
+        DGECNExtractor(dm.objects, **{**SMALL, "roi_size": 100})
+    with pytest.raises(ValueError, match="fewer keypoints"):
+        DGECNExtractor(dm.objects, **{**SMALL, "num_groups": 12})
+    with pytest.raises(ValueError, match="photometric|supervised|both"):
+        DGECNExtractor(dm.objects, **{**SMALL, "depth": {"loss": "lidar"}})
+
+
+def test_extractor_learns_a_fixed_batch(dm, batch):
+    """The cheapest learning check: segmentation and keypoint losses halve on one batch."""
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "use_depth": False})
+    opt = torch.optim.Adam(ext.parameters(), 3e-3)
+    first = None
+    for _ in range(40):
+        terms = ext.losses(ext(batch), batch)
+        loss = terms["loss_seg"] + 0.1 * terms["loss_kp"]
+        first = first or {k: terms[k].item() for k in ("loss_seg", "loss_kp_dist")}
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert terms["loss_seg"].item() < 0.5 * first["loss_seg"]
+    assert terms["loss_kp_dist"].item() < 0.5 * first["loss_kp_dist"]
+
+
+# ---------------------------------------------------------------- module
+def test_match_instances_takes_the_best_scored_prediction_of_the_object_and_image():
+    rows = match_instances(torch.tensor([0, 0, 1, 1]), torch.tensor([3, 5, 3, 7]),
+                           torch.tensor([0, 0, 1, 0]), torch.tensor([3, 3, 3, 5]), torch.tensor([0.2, 0.9, 0.5, 0.7]))
+    assert rows.tolist() == [1, 3, 2, -1]
+
+
+def test_dgecn_module_losses_and_an_image_with_nothing_found(dm, batch):
+    torch.manual_seed(0)
+    model = DGECN(lambda objects: DGECNExtractor(objects, **SMALL), DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,)),
+                  dm.objects, lambdas={"kp": 0.1}, pose_from_step=0)
+    terms = model.training_losses(batch)
+    assert {"loss_depth", "loss_seg", "loss_kp", "loss_pose", "loss"} <= set(terms)
+    expect = terms["loss_depth"] + terms["loss_seg"] + 0.1 * terms["loss_kp"] + terms["loss_pose"]
+    assert torch.allclose(terms["loss"], expect)
+    model.eval()
+    with torch.no_grad():  # a segmentation that sees only background: no instance, no crash, all failures
+        model.extractor.seg_head.net[-1].bias.copy_(torch.tensor([50.0] + [-50.0] * len(dm.objects)))
+        est = model.estimate(batch)
+    assert est.R.shape[0] == pose_targets(batch).obj_id.shape[0] and not est.valid.any()
+    # a non-differentiable head trains the extractor on its own losses
+    ransac = DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects)
+    assert ransac.lambdas["pose"] == 0.0 and "loss_pose" not in ransac.training_losses(batch)
+    with pytest.raises(ValueError, match="unknown keys"):
+        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, lambdas={"photo": 1.0})
