@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
-__all__ = ["train", "evaluate", "build", "write_metrics"]
+__all__ = ["train", "evaluate", "build", "load_backbone_weights", "load_weights_file", "write_metrics"]
 
 
 def _instantiate_group(cfg: DictConfig | None) -> list[Any]:
@@ -48,8 +48,36 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     log.info("model <%s>", cfg.model._target_)
     # the objects are passed to the partial, not to instantiate: Hydra would turn them into configs
     model = instantiate(cfg.model, _partial_=True)(objects=datamodule.objects)
+    load_backbone_weights(model)
     trainer = instantiate(cfg.trainer, callbacks=_instantiate_group(cfg.get("callbacks")), logger=_instantiate_group(cfg.get("logger")) or False)
     return datamodule, model, trainer
+
+
+def load_weights_file(path: str | Path, option: str) -> dict:
+    """A state dict from ``path`` (``option`` names the setting in errors)."""
+    import torch
+
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"{option}={path}: no such file")
+    try:
+        state = torch.load(p, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure means the same to the user
+        raise ValueError(f"{option}={path}: not a torch state-dict file ({type(e).__name__})") from None
+    if not isinstance(state, dict):
+        raise ValueError(f"{option}={path}: expected a state dict (name -> tensor), got {type(state).__name__}")
+    return state
+
+
+def load_backbone_weights(model: Any) -> None:
+    """Load ``extractor.backbone.weights`` (a torchvision state-dict file) into the model's backbone."""
+    ext = getattr(model, "extractor", None)
+    path = getattr(ext, "backbone_weights", None)
+    if not path:
+        return
+    option = "extractor.backbone.weights"
+    ignored = ext.backbone.load_torchvision_state_dict(load_weights_file(path, option), source=f"{option}={path}")
+    log.info("backbone weights from %s (ignored the classifier keys %s)", path, ignored)
 
 
 def write_metrics(cfg: DictConfig, metrics: dict) -> Path:

@@ -87,6 +87,9 @@ def test_checkpoint_round_trip_reproduces_test_metrics(tmp_path):
     again = read_metrics(ev)["per_condition"]
     for a, b in zip(trained["per_condition"], again):
         assert a["add_mean"] == pytest.approx(b["add_mean"], rel=1e-5)
+    # a checkpoint of another head: an error naming both, before any state-dict traceback
+    with pytest.raises(ValueError, match=r"head: checkpoint PointNetPnP vs config PatchPnP"):
+        evaluate(cfg_for("eval", tmp_path / "wrong", ["pnp=patch", f"ckpt_path={ckpt}"]))
 
 
 def run_cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
@@ -98,6 +101,29 @@ def test_wrong_group_option_lists_the_valid_ones():
     assert p.returncode != 0
     assert "Could not find 'pnp/nope'" in p.stderr
     assert "pointnet" in p.stderr and "ransac_epnp" in p.stderr
+    # the extractor the next issue adds fails with the list of the ones that exist
+    p = run_cli("train.py", "extractor=pvnet")
+    assert p.returncode != 0 and "Could not find 'extractor/pvnet'" in p.stderr
+    assert "dgecn" in p.stderr and "simulated" in p.stderr
+
+
+@pytest.mark.parametrize("pnp", ["dgpnp", "ransac_epnp", "patch"])
+def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, pnp):
+    """model=dgecn extractor=dgecn: one batch of training, validation and test on images,
+    metrics per object, a BOP results CSV for the instances found."""
+    from .synth_fixture import tiny_synth_root
+
+    root = tiny_synth_root(tmp_path_factory)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=dgecn", "extractor=dgecn", f"pnp={pnp}", "debug=fdr",
+                                          "logger=csv", "trainer=cpu", f"paths.output_dir={tmp_path}", "data.batch_size=2",
+                                          "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
+                                          "model.pose_from_step=0"])
+    m = train(cfg)
+    (row,) = m["per_condition"]
+    assert row["n"] > 0 and 0.0 <= row["add_recall_0.1d"] <= 100.0
+    assert "train/loss_seg" in m["fit"] and "train/loss_kp" in m["fit"] and "train/loss_depth" in m["fit"]
+    assert ("train/loss_pose" in m["fit"]) == (pnp != "ransac_epnp")
 
 
 def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):

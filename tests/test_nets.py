@@ -54,3 +54,25 @@ def test_loading_a_torchvision_state_dict_is_strict_and_names_the_keys():
         ResNet(18, width=0.5).load_torchvision_state_dict(state)
     with pytest.raises(BackboneWeightsError, match="ResNet-34"):
         ResNet(34).load_torchvision_state_dict(state)
+
+
+def test_backbone_weights_option_loads_a_file_and_names_the_problems(tmp_path):
+    from types import SimpleNamespace
+
+    from dgecn.run import load_backbone_weights
+
+    torch.manual_seed(0)
+    src = ResNet(18)
+    path = tmp_path / "resnet18.pth"
+    torch.save(src.state_dict() | {"fc.weight": torch.zeros(1000, 512), "fc.bias": torch.zeros(1000)}, path)
+    ext = SimpleNamespace(backbone=ResNet(18), backbone_weights=str(path))
+    load_backbone_weights(SimpleNamespace(extractor=ext))
+    assert torch.equal(ext.backbone.layer4[1].conv2.weight, src.layer4[1].conv2.weight)
+    with pytest.raises(FileNotFoundError, match=r"extractor\.backbone\.weights=.*missing\.pth: no such file"):
+        load_backbone_weights(SimpleNamespace(extractor=SimpleNamespace(backbone=ResNet(18), backbone_weights=str(tmp_path / "missing.pth"))))
+    junk = tmp_path / "junk.pth"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(ValueError, match="not a torch state-dict file"):
+        load_backbone_weights(SimpleNamespace(extractor=SimpleNamespace(backbone=ResNet(18), backbone_weights=str(junk))))
+    with pytest.raises(BackboneWeightsError, match=r"extractor\.backbone\.weights=.*width 0\.5.*shape mismatches"):
+        load_backbone_weights(SimpleNamespace(extractor=SimpleNamespace(backbone=ResNet(18, width=0.5), backbone_weights=str(path))))

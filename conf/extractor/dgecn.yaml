@@ -8,6 +8,7 @@ num_hypotheses: 64        # per keypoint, handed to the PnP head
 backbone:
   depth: 18               # 18 | 34 | 50 (torchvision names)
   width: 0.5              # channel multiplier (1 = torchvision; profile=paper)
+  weights: null           # a local torchvision ResNet state-dict file (.pth), loaded strictly (needs width 1)
 fpn_channels: 64
 roi_size: 128             # zoom-in crop (pixels) ...
 out_size: 32              # ... and its correspondence grid (roi_size / 4)

@@ -59,7 +59,9 @@ class DGECNExtractor(nn.Module):
         objects: ``obj_id -> ObjectModel`` with ``keypoints (G, 3)`` (FPS + centre).
         num_groups: keypoints predicted (the first ``num_groups`` of each object's keypoints).
         num_hypotheses: hypotheses per keypoint handed to the PnP head.
-        backbone: ``ResNet`` arguments (``depth``, ``width``).
+        backbone: ``ResNet`` arguments (``depth``, ``width``) and ``weights``: a torchvision
+            state-dict file, recorded as ``backbone_weights`` and loaded by ``dgecn.run.build``
+            (the method code does no file I/O).
         fpn_channels: FPN width (the RGB feature G_r).
         roi_size: zoom-in crop side (pixels); out_size: the correspondence grid (= roi_size / 4).
         use_depth: use the depth features G_d and G_l (Table 4's extractor switch).
@@ -120,7 +122,9 @@ class DGECNExtractor(nn.Module):
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
-        self.backbone = ResNet(**dict(backbone or {}))
+        backbone = dict(backbone or {})
+        self.backbone_weights: str | None = backbone.pop("weights", None)
+        self.backbone = ResNet(**backbone)
         self.fpn = FPNDecoder(self.backbone.channels, fpn_channels)
         self.seg_head = SegmentationHead(fpn_channels, len(ids))
         self.depth_net = DepthNet(self.backbone.channels, **depth) if use_depth else None

@@ -248,6 +248,27 @@ class PoseModule(LightningModule, abc.ABC):
             metric.reset()
         self.test_summary = {"per_condition": rows}
 
+    # --------------------------------------------------------------- checkpoints
+    def parts(self) -> dict[str, str]:
+        """What this module is made of (class names), recorded in every checkpoint."""
+        out = {"model": type(self).__name__}
+        for name in ("extractor", "head"):
+            part = getattr(self, name, None)
+            if part is not None:
+                out[name] = type(part).__name__
+        return out
+
+    def on_save_checkpoint(self, checkpoint: dict) -> None:
+        checkpoint["dgecn_parts"] = self.parts()
+
+    def on_load_checkpoint(self, checkpoint: dict) -> None:
+        saved, built = checkpoint.get("dgecn_parts"), self.parts()
+        if saved is not None and saved != built:
+            differ = ", ".join(f"{k}: checkpoint {saved.get(k)} vs config {built.get(k)}" for k in sorted(set(saved) | set(built))
+                               if saved.get(k) != built.get(k))
+            raise ValueError(f"this checkpoint was written by {saved} but the config builds {built} ({differ}); "
+                             "pass the same model=, extractor= and pnp= as the run that wrote it")
+
     # ---------------------------------------------------------------- optimiser
     def configure_optimizers(self):
         params = [p for p in self.parameters() if p.requires_grad]
