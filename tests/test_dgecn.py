@@ -1,6 +1,8 @@
 """The DGECN network: RoI crops, depth (L_d, DRN), segmentation -> instances, KFA, L_s, L_k,
 the extractor's correspondences and the composite module."""
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -226,3 +228,13 @@ def test_dgecn_module_losses_and_an_image_with_nothing_found(dm, batch):
     assert ransac.lambdas["pose"] == 0.0 and "loss_pose" not in ransac.training_losses(batch)
     with pytest.raises(ValueError, match="unknown keys"):
         DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, lambdas={"photo": 1.0})
+
+
+def test_inference_benchmark_counts_images_and_rois(root, tmp_path):
+    from dgecn.benchmarks.inference import main
+
+    out = tmp_path / "inf.json"
+    r = main(["--batches", "1", "--pnp", "ransac_epnp", "--json", str(out), f"data.root={root}", "data.batch_size=2",
+              "model.test_instances=gt", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16"])
+    assert r["images"] == 2 and r["rois"] >= 2 and r["rois_per_s"] == pytest.approx(r["rois"] / r["seconds"])
+    assert json.loads(out.read_text())["threads"] == torch.get_num_threads()

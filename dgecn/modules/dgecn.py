@@ -106,20 +106,34 @@ class DGECN(PoseModule):
         """The correspondences of the GT instances (one row per ``pose_targets`` row)."""
         return self.extractor.correspondences(self.extractor(batch), batch)
 
-    def estimate(self, batch: dict) -> PoseEstimate:
-        targets = pose_targets(batch)
-        n = targets.obj_id.shape[0]
+    def predict_instances(self, batch: dict) -> tuple[PoseEstimate, dict[str, torch.Tensor]]:
+        """One pose per instance the extractor finds (or per GT instance with
+        ``test_instances=gt``), and those instances' RoIs (``image_index``, ``obj_id``,
+        ``score``, ``roi_center``, ``roi_scale``). No GT pose is read."""
         image_out = self.extractor.forward_image(batch)
         rois = self.extractor.gt_rois(batch) if self.test_instances == "gt" else self.extractor.predicted_rois(image_out)
+        m = rois["obj_id"].numel()
+        if m == 0:
+            dev = batch["rgb"].device
+            return PoseEstimate(torch.zeros(0, 3, 3, device=dev), torch.zeros(0, 3, device=dev), torch.zeros(0, dtype=torch.bool, device=dev),
+                                torch.zeros(0, device=dev)), rois
+        out = {"image": image_out, "rois": rois, "roi": self.extractor.forward_rois(batch, image_out, rois)}
+        est = self.head(self.extractor.correspondences(out, batch))
+        return PoseEstimate(est.R, est.t, est.valid, rois["score"]), rois
+
+    def estimate(self, batch: dict) -> PoseEstimate:
+        """One row per GT instance: the pose of the best-scored instance found of its object in
+        its image, or invalid (a failure) when none was found."""
+        targets = pose_targets(batch)
+        n = targets.obj_id.shape[0]
         dev = targets.R.device
         R = torch.eye(3, device=dev).repeat(n, 1, 1)
         t = torch.zeros(n, 3, device=dev)
         valid = torch.zeros(n, dtype=torch.bool, device=dev)
         score = torch.zeros(n, device=dev)
+        est, rois = self.predict_instances(batch)
         if rois["obj_id"].numel() == 0:  # nothing found in these images: every instance is a failure
             return PoseEstimate(R, t, valid, score)
-        out = {"image": image_out, "rois": rois, "roi": self.extractor.forward_rois(batch, image_out, rois)}
-        est = self.head(self.extractor.correspondences(out, batch))
         row = match_instances(batch["inst_image"], targets.obj_id, rois["image_index"], rois["obj_id"], rois["score"])
         hit = row >= 0
         R[hit], t[hit] = est.R[row[hit]].to(R.dtype), est.t[row[hit]].to(t.dtype)
