@@ -1,10 +1,12 @@
 # python train.py [group=option ...] [key=value ...]
+# Defaults: DGECN from images (model=dgecn extractor=dgecn pnp=dgpnp) on the built-in synth data.
+# The PnP heads alone: model=pnp_stage extractor=simulated (BOP data) or data=sphere model=pnp_stage.
 defaults:
   - _self_
   - data: synth
-  - extractor: simulated
+  - extractor: dgecn
   - pnp: dgpnp
-  - model: pnp_stage
+  - model: dgecn
   - trainer: default
   - logger: tensorboard
   - callbacks: default

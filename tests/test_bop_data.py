@@ -231,7 +231,7 @@ def test_data_synth_config_trains_a_head(root, tmp_path):
     from dgecn.run import train
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "pnp=pointnet", "debug=fdr", "logger=csv", "trainer=cpu",
+        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=pnp_stage", "extractor=simulated", "pnp=pointnet", "debug=fdr", "logger=csv", "trainer=cpu",
                                           f"paths.output_dir={tmp_path}", "data.batch_size=2", "extractor.num=16"])
     m = train(cfg)
     assert m["per_condition"][0]["split"] == "test" and m["per_condition"][0]["n"] > 0

@@ -11,6 +11,8 @@ from dgecn.run import evaluate, train
 ROOT = Path(__file__).resolve().parents[1]
 TINY = [
     "data=sphere",
+    "model=pnp_stage",
+    "extractor=simulated",
     "data.num_train=16",
     "data.num_val=8",
     "data.num_test=8",

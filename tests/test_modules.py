@@ -86,7 +86,7 @@ def test_the_results_csv_scores_like_metrics_json(tmp_path_factory, tmp_path):
 
     root = tiny_synth_root(tmp_path_factory)
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "pnp=ransac_epnp", "logger=csv", "trainer=cpu",
+        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=pnp_stage", "extractor=simulated", "pnp=ransac_epnp", "logger=csv", "trainer=cpu",
                                           f"paths.output_dir={tmp_path}", "data.batch_size=2"])
     m = train(cfg)
     (row,) = m["per_condition"]

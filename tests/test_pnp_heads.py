@@ -323,7 +323,7 @@ HEADS = ["ransac_epnp", "pointnet", "dgpnp", "patch", "bpnp", "oracle"]
 @pytest.mark.parametrize("name", HEADS)
 def test_every_head_config_shares_the_interface(name):
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"pnp={name}"])
+        cfg = compose("train", overrides=[f"pnp={name}", "data=sphere", "model=pnp_stage", "extractor=simulated"])
     head = instantiate(cfg.pnp)
     assert isinstance(head, PnPHead)
     b = batch(n=2, M=40)

@@ -7,6 +7,8 @@
 # fig5.md and fig5.png into the sweep directory.
 defaults:
   - override /data: sphere
+  - override /extractor: simulated   # the sphere brings its correspondences; PnPStage reads them
+  - override /model: pnp_stage
   - override /profile: cpu
 task_name: fig5_sphere
 callbacks:

@@ -5,6 +5,8 @@
 # (the head is far from converged; Single-Stage trains it for 200 epochs on a GPU).
 defaults:
   - override /data: sphere
+  - override /extractor: simulated   # the sphere brings its correspondences; PnPStage reads them
+  - override /model: pnp_stage
   - override /pnp: pointnet
   - override /trainer: cpu
 task_name: sphere_pointnet_cpu

@@ -39,7 +39,7 @@ def build_head(name: str) -> torch.nn.Module:
     """Instantiate ``conf/pnp/<name>.yaml`` through the train config (so interpolations resolve)."""
     from hydra.utils import instantiate
 
-    return instantiate(_compose([f"pnp={name}", "data=sphere"]).pnp).eval()
+    return instantiate(_compose([f"pnp={name}", "data=sphere", "model=pnp_stage", "extractor=simulated"]).pnp).eval()
 
 
 def sphere_test_batch(n: int, sigma: float, outlier_ratio: float) -> Correspondences:

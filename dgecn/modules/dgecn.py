@@ -86,8 +86,15 @@ class DGECN(PoseModule):
     def trains(self) -> bool:
         return True
 
+    @staticmethod
+    def _check_batch(batch: dict) -> None:
+        if "inst" not in batch or "rgb" not in batch:
+            raise ValueError("model=dgecn estimates poses from images and needs a BOP datamodule (data=synth|lmo|ycbv); "
+                             "a correspondence benchmark (data=sphere) trains a PnP head alone: model=pnp_stage extractor=simulated")
+
     # ------------------------------------------------------------------ train
     def training_losses(self, batch: dict) -> dict[str, torch.Tensor]:
+        self._check_batch(batch)
         out = self.extractor(batch)
         terms = self.extractor.losses(out, batch)
         lam = self.lambdas
@@ -110,6 +117,7 @@ class DGECN(PoseModule):
         """One pose per instance the extractor finds (or per GT instance with
         ``test_instances=gt``), and those instances' RoIs (``image_index``, ``obj_id``,
         ``score``, ``roi_center``, ``roi_scale``). No GT pose is read."""
+        self._check_batch(batch)
         image_out = self.extractor.forward_image(batch)
         rois = self.extractor.gt_rois(batch) if self.test_instances == "gt" else self.extractor.predicted_rois(image_out)
         m = rois["obj_id"].numel()
