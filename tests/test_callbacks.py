@@ -58,3 +58,27 @@ def test_training_logs_pose_images_to_tensorboard(tmp_path):
     im = ea.Images("val/pose/0")[0]
     assert (im.width, im.height) == (640, 480)
     assert {"train/loss", "train/loss_pose", "val/add_mean", "lr-AdamW"} <= set(ea.Tags()["scalars"])
+
+
+def test_dgecn_panel_shows_depth_uncertainty_and_segmentation_where_they_are():
+    import numpy as np
+
+    from callbacks import dgecn_panel
+
+    H, W = 8, 12
+    rgb = np.full((H, W, 3), 0.5)
+    depth = np.full((H, W), 1.0)
+    depth[:, 6:] = 0.5  # nearer on the right
+    depth[0, 0] = 0.0  # removed by the DRN
+    unc = np.zeros((H, W), bool)
+    unc[0, 0] = True
+    seg = np.zeros((2, 3), np.int64)
+    seg[1, 2] = 3  # class 3 in the bottom-right cell (4 x 4 pixels)
+    p = dgecn_panel(rgb, depth, unc, seg)
+    assert p.shape == (2 * H, 2 * W, 3) and p.dtype == np.uint8
+    assert (p[:H, :W] == 128).all()  # the input
+    depth_q = p[:H, W:]
+    assert (depth_q[0, 0] == 0).all() and not (depth_q[4, 2] == depth_q[4, 9]).all()  # removed black, near != far
+    assert (p[H, 0] == 255).all() and (p[H + 4, 5] == 0).all()  # uncertain white, certain black
+    seg_q = p[H:, W:]
+    assert (seg_q[0, 0] == 0).all() and seg_q[6, 10].sum() > 0  # background black, the object coloured

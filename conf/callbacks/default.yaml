@@ -20,6 +20,10 @@ pose_images:
   _target_: callbacks.PoseImageLogger
   every_n_epochs: 1
   num_images: 4
+dgecn_images:              # input | depth / DRN-uncertain | segmentation (image networks only)
+  _target_: callbacks.DGECNImageLogger
+  every_n_epochs: 1
+  num_images: 2
 bop_results:
   _target_: callbacks.BOPResultsWriter
   dirpath: ${paths.output_dir}
