@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
-__all__ = ["train", "evaluate", "build", "load_backbone_weights", "load_weights_file", "write_metrics"]
+__all__ = ["train", "evaluate", "build", "load_backbone_weights", "load_init_from", "load_weights_file", "write_metrics"]
 
 
 def _instantiate_group(cfg: DictConfig | None) -> list[Any]:
@@ -49,6 +49,7 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     # the objects are passed to the partial, not to instantiate: Hydra would turn them into configs
     model = instantiate(cfg.model, _partial_=True)(objects=datamodule.objects)
     load_backbone_weights(model)
+    load_init_from(model)
     trainer = instantiate(cfg.trainer, callbacks=_instantiate_group(cfg.get("callbacks")), logger=_instantiate_group(cfg.get("logger")) or False)
     return datamodule, model, trainer
 
@@ -78,6 +79,19 @@ def load_backbone_weights(model: Any) -> None:
     option = "extractor.backbone.weights"
     ignored = ext.backbone.load_torchvision_state_dict(load_weights_file(path, option), source=f"{option}={path}")
     log.info("backbone weights from %s (ignored the classifier keys %s)", path, ignored)
+
+
+def load_init_from(model: Any) -> None:
+    """Initialise the parts named in ``model.init_from`` from those runs' checkpoints."""
+    paths = getattr(model, "init_from", None) or {}
+    if not paths:
+        return
+    states = {}
+    for key, path in paths.items():
+        ckpt = load_weights_file(path, f"model.init_from.{key}")
+        states[key] = ckpt.get("state_dict", ckpt)
+    loaded = model.init_parts(states, {k: str(v) for k, v in paths.items()})
+    log.info("initialised %s from %s", loaded, paths)
 
 
 def write_metrics(cfg: DictConfig, metrics: dict) -> Path:

@@ -239,3 +239,41 @@ def test_inference_benchmark_counts_images_and_rois(root, tmp_path):
     # 3 test images at batch 2: the warm-up batch holds 2, the timed one 1
     assert r["images"] == 1 and r["rois"] >= 1 and r["rois_per_s"] == pytest.approx(r["rois"] / r["seconds"])
     assert json.loads(out.read_text())["threads"] == torch.get_num_threads()
+
+
+def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
+    from dgecn.modules import PnPStage
+    from dgecn.run import load_init_from
+
+    small = lambda objects: DGECNExtractor(objects, **SMALL)  # noqa: E731
+    head = lambda: DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,))  # noqa: E731
+    torch.manual_seed(0)
+    stage = DGECN(small, head(), dm.objects)
+    path = tmp_path / "stage.ckpt"
+    torch.save({"state_dict": stage.state_dict()}, path)
+    torch.manual_seed(1)
+    model = DGECN(small, head(), dm.objects, init_from={"depth": str(path)}, freeze=["extractor.backbone", "extractor.depth_net"])
+    load_init_from(model)
+    ext, src = model.extractor, stage.extractor
+    assert torch.equal(ext.backbone.conv1.weight, src.backbone.conv1.weight)
+    assert torch.equal(ext.depth_net.decoder_b.out[1].weight, src.depth_net.decoder_b.out[1].weight)
+    assert not torch.equal(ext.seg_head.net[-1].weight, src.seg_head.net[-1].weight)  # not part of "depth"
+    # frozen: no gradients, and BatchNorm statistics kept in training mode
+    assert not any(p.requires_grad for p in ext.backbone.parameters()) and any(p.requires_grad for p in ext.seg_head.parameters())
+    model.train()
+    assert not ext.backbone.training and ext.seg_head.training
+    with pytest.raises(ValueError, match="model.freeze: no part 'extractor.nope'"):
+        DGECN(small, head(), dm.objects, freeze=["extractor.nope"])
+    bad = DGECN(small, head(), dm.objects, init_from={"head": str(tmp_path / "missing.ckpt")})
+    with pytest.raises(FileNotFoundError, match=r"model.init_from.head=.*missing.ckpt: no such file"):
+        load_init_from(bad)
+    torch.save({"state_dict": {k: v for k, v in stage.state_dict().items() if not k.startswith("head.")}}, tmp_path / "nohead.ckpt")
+    with pytest.raises(ValueError, match=r"model.init_from.head=.*nohead.ckpt: the checkpoint lacks"):
+        model.init_parts({"head": torch.load(tmp_path / "nohead.ckpt")["state_dict"]}, {"head": str(tmp_path / "nohead.ckpt")})
+    # a PnP stage on an extractor loaded frozen from a checkpoint
+    pnp = PnPStage(head=head(), objects=dm.objects, extractor=small, init_from={"extractor": str(path)})
+    load_init_from(pnp)
+    assert torch.equal(pnp.extractor.corr_head[-1].weight, src.corr_head[-1].weight)
+    assert pnp.trains and not any(p.requires_grad for p in pnp.extractor.parameters())
+    corr = pnp.correspondences(batch)
+    assert corr.num_groups == 9 and not corr.x2d.requires_grad

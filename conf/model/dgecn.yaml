@@ -14,6 +14,11 @@ lambdas:
 pose_from_step: 200
 test_instances: pred      # pred (segmentation) | gt (isolates the pose stage)
 loss_num_points: 500
+init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)
+  depth: null              # the backbone + depth net
+  extractor: null
+  head: null
+freeze: []                 # submodules not to train, e.g. [extractor.backbone, extractor.depth_net]
 symmetric_loss: true
 optimizer:
   _target_: torch.optim.AdamW

@@ -3,6 +3,11 @@ _target_: dgecn.modules.PnPStage
 extractor: ${extractor}     # BOP batches; a correspondence benchmark (data=sphere) brings its own
 head: ${pnp}
 loss_num_points: 500
+init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)
+  depth: null              # the backbone + depth net
+  extractor: null
+  head: null
+freeze: []                 # submodules not to train, e.g. [extractor.backbone, extractor.depth_net]
 symmetric_loss: true
 reproj_weight: 0.0          # + this x keypoint reprojection loss (px); logged as train/loss_reproj
 optimizer:

@@ -25,7 +25,15 @@ from ..metrics import PoseMetrics
 from ..objects import ObjectModel, ObjectTable
 from ..pnp.base import PoseEstimate
 
-__all__ = ["PoseModule", "PoseTargets", "pose_targets"]
+__all__ = ["PoseModule", "PoseTargets", "build_part", "pose_targets"]
+
+
+def build_part(part: nn.Module | Callable[..., nn.Module] | None, objects: Mapping[int, ObjectModel]) -> nn.Module | None:
+    """A module part from its config: an ``nn.Module`` as is, a ``_partial_`` (an extractor
+    that is built for the dataset's objects) called with ``objects``."""
+    if part is None or isinstance(part, nn.Module):
+        return part
+    return part(objects=dict(objects))
 
 
 @dataclass
@@ -79,6 +87,9 @@ class PoseModule(LightningModule, abc.ABC):
         symmetric_loss: minimise L_p over the objects' symmetries.
         max_skipped_steps: a run whose loss is non-finite this many steps in a row stops with
             ``FloatingPointError`` (a single bad step is skipped and counted).
+        init_from: ``{depth | extractor | head: checkpoint path}``: read by ``dgecn.run.build``
+            and loaded with ``init_parts`` (kept here so the config has one place for it).
+        freeze: submodule names not to train (``freeze``), applied by the subclass once its parts exist.
     """
 
     def __init__(
@@ -90,8 +101,12 @@ class PoseModule(LightningModule, abc.ABC):
         loss_num_points: int = 500,
         symmetric_loss: bool = True,
         max_skipped_steps: int = 20,
+        init_from: Mapping[str, str | None] | None = None,
+        freeze: list[str] | tuple[str, ...] = (),
     ) -> None:
         super().__init__()
+        self.init_from = {k: v for k, v in dict(init_from or {}).items() if v}
+        self.freeze_names = list(freeze)
         if scheduler_interval not in ("step", "epoch"):
             raise ValueError(f"model.scheduler_interval must be 'step' or 'epoch', got {scheduler_interval!r}")
         if max_skipped_steps < 1:
@@ -247,6 +262,64 @@ class PoseModule(LightningModule, abc.ABC):
                 self.log(f"test/{tag}/{k}", row[k], add_dataloader_idx=False)
             metric.reset()
         self.test_summary = {"per_condition": rows}
+
+    # ------------------------------------------------------- stages: init, freeze
+    #: ``model.init_from`` keys -> the state-dict prefixes they load (``depth``: the backbone
+    #: and the depth network of a depth stage)
+    INIT_PREFIXES = {"depth": ("extractor.backbone.", "extractor.depth_net."), "extractor": ("extractor.",), "head": ("head.",)}
+
+    def init_parts(self, states: Mapping[str, Mapping[str, torch.Tensor]], sources: Mapping[str, str] | None = None) -> dict[str, int]:
+        """Initialise parts from other runs' checkpoints' state dicts (``model.init_from``).
+
+        Args:
+            states: ``{"depth" | "extractor" | "head": state_dict}``; sources: names for errors.
+
+        Returns:
+            ``{key: tensors loaded}``. A key this module lacks, or a checkpoint with no tensor
+            of that part, or one whose shapes differ, raises ``ValueError`` naming it.
+        """
+        own = self.state_dict()
+        loaded = {}
+        for key, state in states.items():
+            if key not in self.INIT_PREFIXES:
+                raise ValueError(f"model.init_from.{key}: unknown part; expected one of {sorted(self.INIT_PREFIXES)}")
+            src = (sources or {}).get(key, key)
+            prefixes = self.INIT_PREFIXES[key]
+            mine = [k for k in own if k.startswith(prefixes)]
+            if not mine:
+                raise ValueError(f"model.init_from.{key}={src}: this model has no {key} part ({type(self).__name__})")
+            take = {k: v for k, v in state.items() if k.startswith(prefixes)}
+            missing = [k for k in mine if k not in take]
+            if not take or missing:
+                raise ValueError(f"model.init_from.{key}={src}: the checkpoint lacks {len(missing)} of the {len(mine)} tensors of "
+                                 f"the {key} part (e.g. {missing[:3]}); was it written by a model with the same {key}?")
+            bad = [f"{k}: {tuple(take[k].shape)} vs {tuple(own[k].shape)}" for k in mine if take[k].shape != own[k].shape]
+            if bad:
+                raise ValueError(f"model.init_from.{key}={src}: shapes differ (checkpoint vs config): {bad[:3]}")
+            with torch.no_grad():
+                for k in mine:
+                    own[k].copy_(take[k])
+            loaded[key] = len(mine)
+        return loaded
+
+    def freeze(self, names: list[str] | tuple[str, ...]) -> None:
+        """Stop training the named submodules (``model.freeze``: e.g. ``[extractor.backbone, head]``);
+        frozen parts also stay in eval mode (their BatchNorm statistics are kept)."""
+        self._frozen = []
+        for name in names:
+            try:
+                part = self.get_submodule(name)
+            except AttributeError:
+                children = sorted(n for n, _ in self.named_children())
+                raise ValueError(f"model.freeze: no part {name!r} in {type(self).__name__} (its parts: {children}, and their children)") from None
+            part.requires_grad_(False)
+            self._frozen.append(part)
+
+    def train(self, mode: bool = True):
+        super().train(mode)
+        for part in getattr(self, "_frozen", []):
+            part.eval()
+        return self
 
     # --------------------------------------------------------------- checkpoints
     def parts(self) -> dict[str, str]:

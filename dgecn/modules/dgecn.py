@@ -11,7 +11,7 @@ from torch import nn
 from ..extractors.base import Correspondences
 from ..objects import ObjectModel
 from ..pnp.base import PnPHead, PoseEstimate
-from .base import PoseModule, pose_targets
+from .base import PoseModule, build_part, pose_targets
 
 __all__ = ["DGECN", "match_instances"]
 
@@ -65,7 +65,7 @@ class DGECN(PoseModule):
     ) -> None:
         super().__init__(objects, **base)
         self.save_hyperparameters(ignore=["extractor", "head", "objects", "optimizer", "scheduler"], logger=False)
-        self.extractor = extractor if isinstance(extractor, nn.Module) else extractor(objects=self.objects)
+        self.extractor = build_part(extractor, self.objects)
         self.head = head
         lam = dict(lambdas or {})
         unknown = sorted(set(lam) - set(LAMBDA_KEYS))
@@ -81,10 +81,20 @@ class DGECN(PoseModule):
         if test_instances not in ("pred", "gt"):
             raise ValueError(f"model.test_instances must be pred or gt, got {test_instances!r}")
         self.test_instances, self.pose_from_step = test_instances, int(pose_from_step)
+        self.freeze(self.freeze_names)
 
     @property
     def trains(self) -> bool:
-        return True
+        return any(p.requires_grad for p in self.parameters())
+
+    def validation_losses(self, batch: dict, est: PoseEstimate) -> dict[str, torch.Tensor]:
+        """``depth_abs_rel``: mean |d - d_gt| / d_gt of the DRN depth where both are known."""
+        out = self.extractor.forward_image(batch)
+        if "depth" not in out or not batch["has_depth"].any():
+            return {}
+        gt = batch["depth"]
+        m = (gt > 0) & (out["depth"] > 0) & batch["has_depth"].view(-1, 1, 1, 1)
+        return {"depth_abs_rel": ((out["depth"][m] - gt[m]).abs() / gt[m]).mean()} if m.any() else {}
 
     @staticmethod
     def _check_batch(batch: dict) -> None:

@@ -11,7 +11,7 @@ from ..extractors.base import Correspondences
 from ..losses import reprojection_loss
 from ..objects import ObjectModel
 from ..pnp.base import PnPHead, PoseEstimate
-from .base import PoseModule, pose_targets
+from .base import PoseModule, build_part, pose_targets
 
 __all__ = ["PnPStage"]
 
@@ -46,15 +46,16 @@ class PnPStage(PoseModule):
         if reproj_weight < 0:
             raise ValueError(f"model.reproj_weight must be >= 0, got {reproj_weight}")
         self.head = head
-        self.extractor = extractor
-        if extractor is not None:
-            extractor.requires_grad_(False)
+        self.extractor = build_part(extractor, self.objects)
+        if self.extractor is not None:  # never trained here: a checkpoint's (model.init_from.extractor) or the simulator
+            self.extractor.requires_grad_(False)
+        self.freeze(self.freeze_names)
         self.reproj_weight = reproj_weight
 
     @property
     def trains(self) -> bool:
         """Whether fitting changes anything: the head has trainable weights."""
-        return self.head.has_weights
+        return any(p.requires_grad for p in self.head.parameters())
 
     def correspondences(self, batch: dict) -> Correspondences:
         if "corr" in batch:
