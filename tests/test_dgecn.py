@@ -277,3 +277,17 @@ def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
     assert pnp.trains and not any(p.requires_grad for p in pnp.extractor.parameters())
     corr = pnp.correspondences(batch)
     assert corr.num_groups == 9 and not corr.x2d.requires_grad
+
+
+def test_the_photometric_loss_at_half_size_still_prefers_the_true_depth(dm, batch):
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "depth": {"min_depth": 0.2, "max_depth": 1.2, "photometric_scale": 0.5}})
+    gt = batch["depth"].clone()
+    gt[gt == 0] = 2.0
+
+    def loss(f):
+        d = gt * f
+        return ext._depth_loss({"depth_a": d, "depth_b": d, "disp_a": 1 / d, "disp_b": 1 / d}, batch)
+
+    assert loss(1.0) < 0.5 * min(loss(0.85), loss(1.15))
+    with pytest.raises(ValueError, match="photometric_scale"):
+        DGECNExtractor(dm.objects, **{**SMALL, "depth": {"photometric_scale": 0.0}})

@@ -98,3 +98,17 @@ def test_the_results_csv_scores_like_metrics_json(tmp_path_factory, tmp_path):
         key = {"add_recall_0.1d": "ad_0.1d", "rep_recall_5px": "rep_5px"}[k]
         assert ev["mean"][key] == pytest.approx(row[k], abs=1e-9), k
     assert set(row["per_object"]) == {ev["names"][o] for o in ev["per_object"]}
+
+
+def test_checkpoints_hold_plain_hyperparameters(tmp_path):
+    """Config containers passed as arguments (lambdas, init_from, freeze) are saved as plain
+    dicts/lists, so a checkpoint loads with weights_only=True."""
+    from omegaconf import OmegaConf
+
+    objects = SphereDataModule(num_train=1).objects
+    model = PnPStage(head=PointNetPnP(hidden=16, fc=(32,)), objects=objects, optimizer=lambda params: torch.optim.Adam(params, 1e-3),
+                     init_from=OmegaConf.create({"head": None}), freeze=OmegaConf.create([]))
+    assert type(model.hparams["init_from"]) is dict and type(model.hparams["freeze"]) is list
+    _fit(model, tmp_path, steps=1)
+    ck = torch.load(tmp_path / "last.ckpt", weights_only=True)
+    assert ck["dgecn_parts"] == {"model": "PnPStage", "head": "PointNetPnP"}

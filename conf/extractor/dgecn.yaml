@@ -20,12 +20,14 @@ depth:
   drn: remove             # remove (paper) | mean | off
   loss: photometric       # photometric (self-supervised, neighbour views) | supervised (GT depth) | both
   smoothness: 1.0e-3      # edge-aware smoothness weight (Monodepth2)
+  photometric_scale: 0.5  # the photometric loss at half the image size (its cost /4; 1 = full size)
 kfa:
   k: 8
   channels: 32
   hidden: 32
   scale: 0.05             # metres per unit of the neighbours' relative positions
 depth_channels: 32
+coords: true              # the cells' RoI coordinates as 2 more channels of the correspondence head
 fuse_channels: 64
 conf_scale: 1.0           # confidence target exp(-error / conf_scale), grid cells
 seg_gamma: 2.0            # focal loss

@@ -65,10 +65,15 @@ class DGECNExtractor(nn.Module):
         fpn_channels: FPN width (the RGB feature G_r).
         roi_size: zoom-in crop side (pixels); out_size: the correspondence grid (= roi_size / 4).
         use_depth: use the depth features G_d and G_l (Table 4's extractor switch).
-        depth: ``DepthNet`` arguments plus ``loss`` (photometric | supervised | both) and
-            ``smoothness`` (its weight, Monodepth2's 1e-3).
+        depth: ``DepthNet`` arguments plus ``loss`` (photometric | supervised | both),
+            ``smoothness`` (its weight, Monodepth2's 1e-3) and ``photometric_scale`` (the
+            photometric loss at this fraction of the image size, with the intrinsics scaled;
+            0.5 quarters its cost, the largest part of a CPU training step).
         kfa: ``KNNFeatureAggregation`` arguments.
         depth_channels, fuse_channels: widths of G_d and the fused feature.
+        coords: append each cell's RoI coordinates (x, y in [-0.5, 0.5]) to the fused feature
+            before the correspondence head (convolutions cannot know where a cell is, and the
+            offset to a keypoint depends on it; GDR-Net feeds coordinates to its PnP likewise).
         conf_scale: the confidence target's error scale, in grid cells.
         seg_gamma: focal loss exponent; min_area: smallest instance (stride-4 cells);
         pad_scale: RoI side = pad_scale x the predicted box's longer side.
@@ -92,6 +97,7 @@ class DGECNExtractor(nn.Module):
         kfa: Mapping | None = None,
         depth_channels: int = 32,
         fuse_channels: int = 64,
+        coords: bool = True,
         conf_scale: float = 1.0,
         seg_gamma: float = 2.0,
         min_area: int = 4,
@@ -112,6 +118,9 @@ class DGECNExtractor(nn.Module):
         depth = dict(depth or {})
         self.depth_loss_mode = depth.pop("loss", "photometric")
         self.smoothness = float(depth.pop("smoothness", 1e-3))
+        self.photometric_scale = float(depth.pop("photometric_scale", 1.0))
+        if not 0 < self.photometric_scale <= 1:
+            raise ValueError(f"extractor.depth.photometric_scale must be in (0, 1], got {self.photometric_scale}")
         if self.depth_loss_mode not in ("photometric", "supervised", "both"):
             raise ValueError(f"extractor.depth.loss must be photometric|supervised|both, got {self.depth_loss_mode!r}")
         self.register_buffer("obj_ids", torch.tensor(ids, dtype=torch.long), persistent=False)
@@ -132,7 +141,8 @@ class DGECNExtractor(nn.Module):
         self.depth_feat = nn.Sequential(_conv_bn(4, depth_channels), _conv_bn(depth_channels, depth_channels)) if use_depth else None
         fused_in = fpn_channels + (depth_channels + self.kfa.channels if use_depth else 0)
         self.fuse = nn.Sequential(_conv_bn(fused_in, fuse_channels, 1), _conv_bn(fuse_channels, fuse_channels))
-        self.corr_head = nn.Sequential(_conv_bn(fuse_channels, fuse_channels), nn.Conv2d(fuse_channels, 3 * num_groups, 1))
+        self.coords = bool(coords)
+        self.corr_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels), nn.Conv2d(fuse_channels, 3 * num_groups, 1))
 
     # ------------------------------------------------------------------ helpers
     def _normalise(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -187,9 +197,11 @@ class DGECNExtractor(nn.Module):
         else:
             fused = self.fuse(g_r)
             out["points"] = torch.zeros(n, 3, R, R, device=crop.device, dtype=crop.dtype)
-        raw = self.corr_head(fused).view(n, self.num_groups, 3, R, R)
         u = torch.arange(R, device=crop.device, dtype=crop.dtype)
         cell = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
+        if self.coords:
+            fused = torch.cat((fused, (cell / R - 0.5).permute(2, 0, 1).expand(n, 2, R, R)), 1)
+        raw = self.corr_head(fused).view(n, self.num_groups, 3, R, R)
         out["kp_cells"] = cell + raw[:, :, :2].permute(0, 1, 3, 4, 2) * R  # (n, G, R, R, 2) grid cells
         out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
         prob = image_out["seg_logits"].softmax(1)
@@ -232,11 +244,23 @@ class DGECNExtractor(nn.Module):
 
     def _depth_loss(self, img: dict, batch: dict) -> torch.Tensor:
         total = 0.0
+        rgb, K, nbr = batch["rgb"], batch["K"], batch["neighbours_rgb"]
+        s = self.photometric_scale
+        if s < 1 and self.depth_loss_mode != "supervised":
+            B, S = nbr.shape[:2]
+            size = (max(1, round(rgb.shape[-2] * s)), max(1, round(rgb.shape[-1] * s)))
+            rgb = F.interpolate(rgb, size=size, mode="area")
+            nbr = F.interpolate(nbr.flatten(0, 1), size=size, mode="area").view(B, S, 3, *size)
+            sx, sy = size[1] / batch["rgb"].shape[-1], size[0] / batch["rgb"].shape[-2]
+            A = torch.tensor([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]], dtype=K.dtype, device=K.device)
+            K = A @ K  # pixel centres: u' = s (u + 0.5) - 0.5
         for k in ("a", "b"):
             depth, disp = img[f"depth_{k}"], img[f"disp_{k}"]
             if self.depth_loss_mode in ("photometric", "both"):
-                total = total + photometric_loss(batch["rgb"], depth, batch["K"], batch["neighbours_rgb"], batch["neighbours_T"],
-                                                 batch["neighbours_valid"]) + self.smoothness * smoothness_loss(disp, batch["rgb"])
+                d = F.interpolate(depth, size=rgb.shape[-2:], mode="area") if s < 1 else depth
+                q = F.interpolate(disp, size=rgb.shape[-2:], mode="area") if s < 1 else disp
+                total = total + photometric_loss(rgb, d, K, nbr, batch["neighbours_T"], batch["neighbours_valid"]) \
+                    + self.smoothness * smoothness_loss(q, rgb)
             if self.depth_loss_mode in ("supervised", "both"):
                 total = total + supervised_depth_loss(depth, batch["depth"], batch["has_depth"])
         return total / 2

@@ -11,8 +11,9 @@ whose loss is not finite, and the optimiser / scheduler set-up. A subclass adds 
 from __future__ import annotations
 
 import abc
+import inspect
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +27,15 @@ from ..objects import ObjectModel, ObjectTable
 from ..pnp.base import PoseEstimate
 
 __all__ = ["PoseModule", "PoseTargets", "build_part", "pose_targets"]
+
+
+def _plain(x: Any) -> Any:
+    """Config containers (OmegaConf's DictConfig / ListConfig) -> plain dicts and lists."""
+    if isinstance(x, Mapping):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, Sequence) and not isinstance(x, (str, bytes)):
+        return [_plain(v) for v in x]
+    return x
 
 
 def build_part(part: nn.Module | Callable[..., nn.Module] | None, objects: Mapping[int, ObjectModel]) -> nn.Module | None:
@@ -125,6 +135,13 @@ class PoseModule(LightningModule, abc.ABC):
         self.test_summary: dict = {}
         self.test_results: list[dict] = []
         self._fit_start: float | None = None
+
+    def save_plain_hyperparameters(self, ignore: list[str]) -> None:
+        """``save_hyperparameters`` of the caller's arguments with config containers made plain,
+        so checkpoints load with ``torch.load(weights_only=True)``."""
+        self.save_hyperparameters(ignore=ignore, logger=False, frame=inspect.currentframe().f_back)
+        for k in list(self.hparams):
+            self.hparams[k] = _plain(self.hparams[k])
 
     # --------------------------------------------------------------- subclass API
     @property

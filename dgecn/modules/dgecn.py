@@ -64,7 +64,7 @@ class DGECN(PoseModule):
         **base,
     ) -> None:
         super().__init__(objects, **base)
-        self.save_hyperparameters(ignore=["extractor", "head", "objects", "optimizer", "scheduler"], logger=False)
+        self.save_plain_hyperparameters(ignore=["extractor", "head", "objects", "optimizer", "scheduler"])
         self.extractor = build_part(extractor, self.objects)
         self.head = head
         lam = dict(lambdas or {})

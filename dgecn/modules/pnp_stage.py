@@ -42,7 +42,7 @@ class PnPStage(PoseModule):
     ) -> None:
         super().__init__(objects, **base)
         # the parts and the optimizer/scheduler partials stay out of the checkpoint so it loads with weights_only
-        self.save_hyperparameters(ignore=["head", "extractor", "objects", "optimizer", "scheduler"], logger=False)
+        self.save_plain_hyperparameters(ignore=["extractor", "head", "objects", "optimizer", "scheduler"])
         if reproj_weight < 0:
             raise ValueError(f"model.reproj_weight must be >= 0, got {reproj_weight}")
         self.head = head
