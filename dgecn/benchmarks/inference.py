@@ -14,16 +14,15 @@ and the thread count.
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 
-__all__ = ["main", "measure"]
+from .common import compose_train, write_json
 
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
+__all__ = ["main", "measure"]
 
 
 def measure(model, batches: list[dict]) -> dict[str, float]:
@@ -43,7 +42,6 @@ def measure(model, batches: list[dict]) -> dict[str, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
 
     from dgecn.run import load_weights_file
@@ -55,8 +53,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     p.add_argument("--json", type=Path, help="also write the figures here")
     p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. data.batch_size=8 model.test_instances=gt")
     a = p.parse_args(argv)
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        cfg = compose("train", overrides=["model=dgecn", "extractor=dgecn", f"pnp={a.pnp}", *a.overrides])
+    cfg = compose_train(["model=dgecn", "extractor=dgecn", f"pnp={a.pnp}", *a.overrides])
     dm = instantiate(cfg.data)
     dm.setup("test")
     model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
@@ -75,10 +72,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
           "test_instances": cfg.model.test_instances}
     print(f"DGECN inference ({r['threads']} threads, batch {r['batch_size']}, pnp={a.pnp}, instances={r['test_instances']}): "
           f"{r['images_per_s']:.2f} images/s, {r['rois_per_s']:.2f} RoIs/s ({r['images']} images, {r['rois']} RoIs in {r['seconds']:.1f} s)")
-    if a.json:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(r, indent=2))
-        print(f"wrote {a.json}")
+    write_json(a.json, r)
     return r
 
 

@@ -12,7 +12,6 @@ data, in eval mode without gradients, after a warm-up that is not counted. The r
 from __future__ import annotations
 
 import argparse
-import json
 import statistics
 import time
 from collections.abc import Sequence
@@ -22,24 +21,18 @@ import torch
 
 from dgecn.extractors.base import Correspondences
 
+from .common import compose_train, write_json
+
 __all__ = ["HEADS", "build_head", "sphere_test_batch", "time_head", "main"]
 
 HEADS = ["ransac_epnp", "oracle", "bpnp", "pointnet", "patch", "dgpnp"]
-CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
-
-
-def _compose(overrides: list[str]):
-    from hydra import compose, initialize_config_dir
-
-    with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
-        return compose("train", overrides=overrides)
 
 
 def build_head(name: str) -> torch.nn.Module:
     """Instantiate ``conf/pnp/<name>.yaml`` through the train config (so interpolations resolve)."""
     from hydra.utils import instantiate
 
-    return instantiate(_compose([f"pnp={name}", "data=sphere", "model=pnp_stage", "extractor=simulated"]).pnp).eval()
+    return instantiate(compose_train([f"pnp={name}", "data=sphere", "model=pnp_stage", "extractor=simulated"]).pnp).eval()
 
 
 def sphere_test_batch(n: int, sigma: float, outlier_ratio: float) -> Correspondences:
@@ -47,7 +40,7 @@ def sphere_test_batch(n: int, sigma: float, outlier_ratio: float) -> Corresponde
     ``train.py`` builds its data (``dgecn`` never imports ``datamodules``)."""
     from hydra.utils import instantiate
 
-    cfg = _compose(["data=sphere", f"data.num_test={n}", f"data.batch_size={n}", f"data.test_sigmas=[{sigma}]",
+    cfg = compose_train(["data=sphere", f"data.num_test={n}", f"data.batch_size={n}", f"data.test_sigmas=[{sigma}]",
                     f"data.test_outlier_ratio={outlier_ratio}"])
     dm = instantiate(cfg.data)
     dm.setup("test")
@@ -115,10 +108,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
             f"{r['speedup_batch1']:.2f} | {r['speedup_batch64']:.2f} |"
         )
     payload = {"threads": torch.get_num_threads(), "sigma": a.sigma, "outlier_ratio": a.outlier_ratio, "heads": results}
-    if a.json:
-        a.json.parent.mkdir(parents=True, exist_ok=True)
-        a.json.write_text(json.dumps(payload, indent=2))
-        print(f"wrote {a.json}")
+    write_json(a.json, payload)
     return payload
 
 

@@ -99,7 +99,7 @@ class SimulatedExtractor(nn.Module):
         kp3d = inst["kp3d"][:, : self.num_groups]
         if kp3d.shape[1] < self.num_groups:
             raise ValueError(f"extractor.num_groups={self.num_groups} but the objects have {kp3d.shape[1]} keypoints (data.num_keypoints)")
-        n, G, M = kp3d.shape[0], self.num_groups, self.num
+        n, M = kp3d.shape[0], self.num
         K = batch["K"][idx]
         kp2d = project(transform(kp3d, inst["R"], inst["t"]), K)  # (n, G, 2) image pixels
         sigma, ratio, noise, keys, pos = self._draws(n, kp3d.device, batch)
