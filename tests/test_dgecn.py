@@ -291,3 +291,27 @@ def test_the_photometric_loss_at_half_size_still_prefers_the_true_depth(dm, batc
     assert loss(1.0) < 0.5 * min(loss(0.85), loss(1.15))
     with pytest.raises(ValueError, match="photometric_scale"):
         DGECNExtractor(dm.objects, **{**SMALL, "depth": {"photometric_scale": 0.0}})
+
+
+def test_perfect_keypoint_maps_give_the_gt_pose_through_the_whole_correspondence_path(dm, batch):
+    """GT offsets in every cell of the GT mask -> Correspondences -> RANSAC-EPnP = the GT pose:
+    the grid, RoI and intrinsics conventions of the extractor agree with the datamodule's."""
+    from dgecn.geometry import project, transform
+
+    ext = DGECNExtractor(dm.objects, **SMALL).eval()
+    with torch.no_grad():
+        out = ext(batch)
+    roi, rois, inst = out["roi"], out["rois"], batch["inst"]
+    n, R = rois["obj_id"].numel(), ext.out_size
+    kp_gt = project(transform(ext.keypoints_of(rois["obj_id"]), inst["R"], inst["t"]), roi["K_out"])  # (n, G, 2) grid cells
+    vis = (batch["seg"][rois["image_index"]] == rois["obj_id"].view(-1, 1, 1)).float()[:, None]
+    mask = crop_rois(vis, torch.arange(n), rois["roi_center"], rois["roi_scale"], R, mode="nearest")[:, 0]
+    roi["kp_cells"] = kp_gt[:, :, None, None].expand(n, 9, R, R, 2).clone()
+    roi["conf"] = torch.ones(n, 9, R, R)
+    roi["mask_prob"] = mask
+    corr = ext.correspondences(out, batch)
+    est = RansacEPnP()(corr)
+    ok = mask.flatten(1).sum(1) >= 6
+    assert ok.sum() >= 2 and est.valid[ok].all()
+    assert torch.allclose(est.t[ok], inst["t"][ok], atol=1e-3)
+    assert torch.allclose(est.R[ok], inst["R"][ok], atol=1e-3)
