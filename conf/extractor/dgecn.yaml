@@ -28,6 +28,7 @@ kfa:
   scale: 0.05             # metres per unit of the neighbours' relative positions
 depth_channels: 32
 coords: true              # the cells' RoI coordinates as 2 more channels of the correspondence head
+class_aware: true         # one output slice per object, picked by the RoI's obj_id (GDR-Net's class-aware heads)
 fuse_channels: 64
 conf_scale: 1.0           # confidence target exp(-error / conf_scale), grid cells
 seg_gamma: 2.0            # focal loss

@@ -74,6 +74,9 @@ class DGECNExtractor(nn.Module):
         coords: append each cell's RoI coordinates (x, y in [-0.5, 0.5]) to the fused feature
             before the correspondence head (convolutions cannot know where a cell is, and the
             offset to a keypoint depends on it; GDR-Net feeds coordinates to its PnP likewise).
+        class_aware: one output slice of the correspondence head per object, selected by the
+            RoI's obj_id (predicted at test time), as GDR-Net's class-aware heads: each object's
+            keypoints are a different layout, which one shared output must otherwise infer.
         conf_scale: the confidence target's error scale, in grid cells.
         seg_gamma: focal loss exponent; min_area: smallest instance (stride-4 cells);
         pad_scale: RoI side = pad_scale x the predicted box's longer side.
@@ -98,6 +101,7 @@ class DGECNExtractor(nn.Module):
         depth_channels: int = 32,
         fuse_channels: int = 64,
         coords: bool = True,
+        class_aware: bool = True,
         conf_scale: float = 1.0,
         seg_gamma: float = 2.0,
         min_area: int = 4,
@@ -141,8 +145,9 @@ class DGECNExtractor(nn.Module):
         self.depth_feat = nn.Sequential(_conv_bn(4, depth_channels), _conv_bn(depth_channels, depth_channels)) if use_depth else None
         fused_in = fpn_channels + (depth_channels + self.kfa.channels if use_depth else 0)
         self.fuse = nn.Sequential(_conv_bn(fused_in, fuse_channels, 1), _conv_bn(fuse_channels, fuse_channels))
-        self.coords = bool(coords)
-        self.corr_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels), nn.Conv2d(fuse_channels, 3 * num_groups, 1))
+        self.coords, self.class_aware = bool(coords), bool(class_aware)
+        outputs = 3 * num_groups * (len(ids) if class_aware else 1)
+        self.corr_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels), nn.Conv2d(fuse_channels, outputs, 1))
 
     # ------------------------------------------------------------------ helpers
     def _normalise(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -201,7 +206,11 @@ class DGECNExtractor(nn.Module):
         cell = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
         if self.coords:
             fused = torch.cat((fused, (cell / R - 0.5).permute(2, 0, 1).expand(n, 2, R, R)), 1)
-        raw = self.corr_head(fused).view(n, self.num_groups, 3, R, R)
+        raw = self.corr_head(fused)
+        if self.class_aware:  # the slice of each RoI's object
+            cls = (self.class_of[rois["obj_id"]] - 1).view(n, 1, 1, 1, 1, 1).expand(n, 1, self.num_groups, 3, R, R)
+            raw = raw.view(n, -1, self.num_groups, 3, R, R).gather(1, cls)[:, 0]
+        raw = raw.view(n, self.num_groups, 3, R, R)
         out["kp_cells"] = cell + raw[:, :, :2].permute(0, 1, 3, 4, 2) * R  # (n, G, R, R, 2) grid cells
         out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
         prob = image_out["seg_logits"].softmax(1)
