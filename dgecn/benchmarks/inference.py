@@ -58,8 +58,9 @@ def main(argv: Sequence[str] | None = None) -> dict:
     dm.setup("test")
     model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
     if a.ckpt:
-        state = load_weights_file(a.ckpt, "--ckpt")
-        model.load_state_dict(state.get("state_dict", state))
+        ckpt = load_weights_file(a.ckpt, "--ckpt")
+        model.on_load_checkpoint(ckpt)  # a checkpoint of another extractor / head: an error naming both
+        model.load_state_dict(ckpt.get("state_dict", ckpt))
     loader = dm.test_dataloader()
     loader = loader[0] if isinstance(loader, list) else loader
     batches = []
