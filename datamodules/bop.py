@@ -211,6 +211,8 @@ class BOPDataset(Dataset):
         augment: an ``Augment`` for training, or ``None``.
         xyz_maps: compute the xyz / region targets ("depth" from GT depth, "render" with the
             renderer, "auto" = depth where the split has it, else render, "off").
+        detections: ``bop_io.load_detections`` output; each item then carries its image's
+            detections of known objects (``det_obj_id``, ``det_bbox`` xywh, ``det_score``).
         seed: base seed of the per-item random generators.
     """
 
@@ -231,9 +233,11 @@ class BOPDataset(Dataset):
         min_visib_fract: float = 0.0,
         augment: Augment | None = None,
         xyz_maps: str = "auto",
+        detections: dict | None = None,
         seed: int = 0,
     ) -> None:
         self.root = Path(root)
+        self.detections = detections
         if not self.root.is_dir():
             raise FileNotFoundError(f"data.root={self.root} does not exist; expected a BOP dataset: {LAYOUT}")
         if xyz_maps not in ("auto", "depth", "render", "off"):
@@ -379,7 +383,13 @@ class BOPDataset(Dataset):
                 seg[masks[gt_id]] = g["obj_id"]
             inst.append(self._instance(rgb, depth, masks[gt_id], K, g, gt_id, bbox, rng, sc.has_depth))
         nbrs = self._neighbours(sc, im_id, rng)
-        return {
+        det = {}
+        if self.detections is not None:
+            found = [d for d in self.detections.get((sc.scene_id, im_id), []) if d["obj_id"] in self.registry.objects]
+            det = {"det_obj_id": torch.tensor([d["obj_id"] for d in found], dtype=torch.long),
+                   "det_bbox": torch.as_tensor(np.array([d["bbox"] for d in found]).reshape(-1, 4), dtype=torch.float32),
+                   "det_score": torch.tensor([d["score"] for d in found], dtype=torch.float32)}
+        return det | {
             "rgb": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
             "K": torch.as_tensor(K, dtype=torch.float32),
             "depth": torch.from_numpy(depth[None]) if depth is not None else torch.zeros(1, H, W),
@@ -475,6 +485,10 @@ def collate_bop(samples: list[dict]) -> dict[str, Any]:
         n = s["neighbours_T"].shape[0]
         nrgb[b, :n], nT[b, :n], nvalid[b, :n] = s["neighbours_rgb"], s["neighbours_T"], True
     out["neighbours_rgb"], out["neighbours_T"], out["neighbours_valid"] = nrgb, nT, nvalid
+    if "det_obj_id" in samples[0]:  # external detections (data.detections), with their image's index
+        for k in ("det_obj_id", "det_bbox", "det_score"):
+            out[k] = torch.cat([s[k] for s in samples])
+        out["det_image"] = torch.cat([torch.full((s["det_obj_id"].numel(),), b, dtype=torch.long) for b, s in enumerate(samples)])
     return out
 
 
@@ -512,6 +526,8 @@ class BOPDataModule(LightningDataModule):
         cache_dir: where the synthetic dataset is cached.
         depth_range: ``[min, max]`` metres of plausible depth (for depth networks).
         augment: ``Augment`` fields, or ``null`` for none.
+        detections: a BOP detections JSON (absolute, or relative to the root) for the test
+            split, used by ``model.test_instances=file``; ``null`` = none.
         crop, loader and neighbour options: see ``BOPDataset``.
     """
 
@@ -541,6 +557,7 @@ class BOPDataModule(LightningDataModule):
         num_neighbours: int = 2,
         min_visib_fract: float = 0.1,
         xyz_maps: str = "auto",
+        detections: str | None = None,
         batch_size: int = 8,
         num_workers: int = 0,
         seed: int = 0,
@@ -569,6 +586,12 @@ class BOPDataModule(LightningDataModule):
             num_neighbours=num_neighbours, xyz_maps=xyz_maps, seed=seed,
         )
         self.min_visib_fract = min_visib_fract
+        self.detections = None
+        if detections:
+            path = Path(detections) if Path(detections).is_absolute() else self.root / detections
+            if not path.is_file():
+                raise FileNotFoundError(f"data.detections={detections}: {path} not found (a BOP detections JSON)")
+            self.detections = bop_io.load_detections(path)
         self.batch_size, self.num_workers = int(batch_size), int(num_workers)
         self.test_conditions = [{"split": test_split}]
 
@@ -589,7 +612,7 @@ class BOPDataModule(LightningDataModule):
             if self.val_split:
                 self.val_set = BOPDataset(self.root, [self.val_split], reg, targets=self._test_images() if self.val_split == self.test_split else None, **self.ds_kwargs)
         if stage in (None, "test", "validate"):
-            self.test_set = BOPDataset(self.root, [self.test_split], reg, targets=self._test_images(), **self.ds_kwargs)
+            self.test_set = BOPDataset(self.root, [self.test_split], reg, targets=self._test_images(), detections=self.detections, **self.ds_kwargs)
 
     def _loader(self, ds: Dataset, shuffle: bool) -> DataLoader:
         return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers, collate_fn=collate_bop, persistent_workers=self.num_workers > 0)

@@ -18,6 +18,7 @@ import numpy as np
 
 __all__ = [
     "BOPFormatError",
+    "load_detections",
     "BOPResult",
     "load_json",
     "save_json",
@@ -337,6 +338,26 @@ def load_test_targets(path: str | Path) -> list[dict]:
     out = []
     for i, t in enumerate(data):
         out.append({k: int(_get(t, k, path, f"target {i}")) for k in ("scene_id", "im_id", "obj_id", "inst_count")})
+    return out
+
+
+def load_detections(path: str | Path) -> dict[tuple[int, int], list[dict]]:
+    """A BOP detections JSON (the BOP challenge's default detections: a list of
+    ``{"scene_id", "image_id", "category_id", "score", "bbox": [x, y, w, h]}``, pixels) ->
+    ``{(scene_id, im_id): [{"obj_id", "score", "bbox" (4,)}, ...]}``."""
+    path = Path(path)
+    data = load_json(path, keys_to_int=False)
+    if not isinstance(data, list):
+        raise _err(path, f"expected a JSON list of detections, got {type(data).__name__}")
+    out: dict[tuple[int, int], list[dict]] = {}
+    for i, d in enumerate(data):
+        where = f"detection {i}"
+        bbox = _array(_get(d, "bbox", path, where), (4,), path, where + " bbox")
+        if not (np.isfinite(bbox).all() and bbox[2] > 0 and bbox[3] > 0):
+            raise _err(path, f"{where}: bbox must be finite [x, y, w, h] with w, h > 0, got {bbox.tolist()}")
+        key = (int(_get(d, "scene_id", path, where)), int(_get(d, "image_id", path, where)))
+        out.setdefault(key, []).append({"obj_id": int(_get(d, "category_id", path, where)), "score": float(_get(d, "score", path, where)),
+                                        "bbox": bbox})
     return out
 
 

@@ -315,3 +315,44 @@ def test_perfect_keypoint_maps_give_the_gt_pose_through_the_whole_correspondence
     assert ok.sum() >= 2 and est.valid[ok].all()
     assert torch.allclose(est.t[ok], inst["t"][ok], atol=1e-3)
     assert torch.allclose(est.R[ok], inst["R"][ok], atol=1e-3)
+
+
+def test_test_instances_from_a_bop_detections_file(root, dm, tmp_path):
+    """Detections written from the GT visible boxes give the same RoIs, hence the same poses,
+    as test_instances=gt; a detection of an object outside the dataset is dropped; a missing or
+    malformed file is named."""
+    from datamodules import bop_io
+
+    dets = []
+    for scene in sorted((root / "test").iterdir()):
+        info = bop_io.load_scene_gt_info(scene / "scene_gt_info.json")
+        gt = bop_io.load_scene_gt(scene / "scene_gt.json")
+        for im_id, rows in info.items():
+            for g, inf in zip(gt[im_id], rows):
+                dets.append({"scene_id": int(scene.name), "image_id": im_id, "category_id": g["obj_id"], "score": 0.9,
+                             "bbox": [float(v) for v in inf["bbox_visib"]], "time": -1})
+            dets.append({"scene_id": int(scene.name), "image_id": im_id, "category_id": 77, "score": 1.0, "bbox": [1, 1, 5, 5], "time": -1})
+    path = tmp_path / "dets.json"
+    path.write_text(json.dumps(dets))
+    dmf = BOPDataModule(root=str(root), batch_size=2, augment=None, detections=str(path))
+    dmf.setup("test")
+    b = next(iter(dmf.test_dataloader()))
+    assert b["det_image"].shape == b["det_obj_id"].shape and b["det_obj_id"].numel() > 0
+    assert 77 not in b["det_obj_id"].tolist()  # not an object of this dataset
+    torch.manual_seed(0)
+    make = lambda mode: DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dmf.objects, test_instances=mode).eval()  # noqa: E731
+    torch.manual_seed(0)
+    gt_model = make("gt")
+    file_model = make("file")
+    file_model.load_state_dict(gt_model.state_dict())
+    with torch.no_grad():
+        e_gt, e_file = gt_model.estimate(b), file_model.estimate(b)
+    both = e_gt.valid & e_file.valid
+    assert both.any() and torch.allclose(e_gt.t[both], e_file.t[both], atol=1e-4)
+    with pytest.raises(ValueError, match="data.detections=PATH"):
+        file_model.estimate(next(iter(dm.val_dataloader())))
+    with pytest.raises(FileNotFoundError, match="data.detections=.*missing.json"):
+        BOPDataModule(root=str(root), detections=str(tmp_path / "missing.json"))
+    (tmp_path / "bad.json").write_text(json.dumps([{"scene_id": 0, "image_id": 0, "category_id": 1, "score": 1, "bbox": [0, 0, -3, 4]}]))
+    with pytest.raises(bop_io.BOPFormatError, match=r"bad\.json.*w, h > 0"):
+        BOPDataModule(root=str(root), detections=str(tmp_path / "bad.json"))

@@ -24,6 +24,7 @@ shift_jitter: 0.25
 num_neighbours: 2
 min_visib_fract: 0.1
 xyz_maps: auto            # auto | depth | render | off
+detections: null          # a BOP detections JSON for the test split (model.test_instances=file)
 augment:                  # training only; null = off
   color_prob: 0.8
   brightness: 0.3

@@ -164,6 +164,15 @@ class DGECNExtractor(nn.Module):
         return {"image_index": batch["inst_image"], "obj_id": inst["obj_id"], "roi_center": inst["roi_center"],
                 "roi_scale": inst["roi_scale"], "score": torch.ones_like(inst["roi_scale"])}
 
+    def detection_rois(self, batch: dict) -> dict[str, torch.Tensor]:
+        """RoIs of external detections (``data.detections``: boxes xywh of the dataset's objects,
+        scores), padded to squares as the predicted ones (``pad_scale``)."""
+        if "det_obj_id" not in batch:
+            raise ValueError("model.test_instances=file needs detections in the batch: set data.detections=PATH (a BOP detections JSON)")
+        box = batch["det_bbox"]
+        return {"image_index": batch["det_image"], "obj_id": batch["det_obj_id"], "score": batch["det_score"],
+                "roi_center": box[:, :2] + box[:, 2:] / 2, "roi_scale": self.pad_scale * box[:, 2:].amax(-1).clamp_min(1.0)}
+
     @torch.no_grad()
     def predicted_rois(self, outputs: dict) -> dict[str, torch.Tensor]:
         """Instances from the segmentation of ``forward_image``'s outputs (no GT)."""

@@ -35,8 +35,9 @@ class DGECN(PoseModule):
     """Image to pose: an extractor (``extractor=dgecn``) and a PnP head, trained end to end.
 
     Training uses the GT instances' RoIs (the datamodule's dynamic zoom-in); validation and test
-    find the instances with the extractor's segmentation (``test_instances=pred``) or take the
-    GT ones (``gt``, to isolate the pose stage). Every instance of an image goes through one
+    find the instances with the extractor's segmentation (``test_instances=pred``), take the
+    GT ones (``gt``, to isolate the pose stage) or the boxes of a BOP detections file
+    (``file``, with ``data.detections=PATH``; as BOP's default detections). Every instance of an image goes through one
     forward. A GT instance with no predicted instance of its object counts as a failure.
 
     Args:
@@ -49,7 +50,7 @@ class DGECN(PoseModule):
             is not differentiable (RANSAC-EPnP): the extractor then trains on its own losses.
         pose_from_step: L_p is added from this training step on (the head first sees
             correspondences that have started to make sense).
-        test_instances: ``pred`` or ``gt``.
+        test_instances: ``pred``, ``gt`` or ``file``.
         **base: ``PoseModule`` arguments.
     """
 
@@ -78,8 +79,8 @@ class DGECN(PoseModule):
         if not head.differentiable and self.lambdas["pose"] > 0:
             log.info("pnp head %s is not differentiable: lambda4 (pose) = 0, the extractor trains on L_d, L_s, L_k", type(head).__name__)
             self.lambdas["pose"] = 0.0
-        if test_instances not in ("pred", "gt"):
-            raise ValueError(f"model.test_instances must be pred or gt, got {test_instances!r}")
+        if test_instances not in ("pred", "gt", "file"):
+            raise ValueError(f"model.test_instances must be pred, gt or file, got {test_instances!r}")
         self.test_instances, self.pose_from_step = test_instances, int(pose_from_step)
         self.freeze(self.freeze_names)
 
@@ -129,7 +130,12 @@ class DGECN(PoseModule):
         ``score``, ``roi_center``, ``roi_scale``). No GT pose is read."""
         self._check_batch(batch)
         image_out = self.extractor.forward_image(batch)
-        rois = self.extractor.gt_rois(batch) if self.test_instances == "gt" else self.extractor.predicted_rois(image_out)
+        if self.test_instances == "gt":
+            rois = self.extractor.gt_rois(batch)
+        elif self.test_instances == "file":
+            rois = self.extractor.detection_rois(batch)
+        else:
+            rois = self.extractor.predicted_rois(image_out)
         m = rois["obj_id"].numel()
         if m == 0:
             dev = batch["rgb"].device
