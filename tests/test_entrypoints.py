@@ -120,12 +120,15 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
         cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=dgecn", "extractor=dgecn", f"pnp={pnp}", "debug=fdr",
                                           "logger=csv", "trainer=cpu", f"paths.output_dir={tmp_path}", "data.batch_size=2",
                                           "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
-                                          "model.pose_from_step=0"])
+                                          "model.pose_from_step=0",
+                                          # untrained decoders disagree everywhere: keep every pixel so the depth is scored
+                                          "extractor.depth.drn=off"])
     m = train(cfg)
     (row,) = m["per_condition"]
     assert row["n"] > 0 and 0.0 <= row["add_recall_0.1d"] <= 100.0
     assert "train/loss_seg" in m["fit"] and "train/loss_kp" in m["fit"] and "train/loss_depth" in m["fit"]
     assert ("train/loss_pose" in m["fit"]) == (pnp != "ransac_epnp")
+    assert 0 < m["fit"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
 
 
 def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):

@@ -83,9 +83,6 @@ class DGECNExtractor(nn.Module):
         mask_threshold: a cell belongs to the object when its class probability exceeds this.
     """
 
-    trains = True
-    differentiable = True
-
     def __init__(
         self,
         objects: Mapping[int, ObjectModel],

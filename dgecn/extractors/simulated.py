@@ -47,9 +47,6 @@ class SimulatedExtractor(nn.Module):
     ``scene_id``, ``im_id``.
     """
 
-    trains = False
-    differentiable = False
-
     def __init__(
         self,
         num_groups: int = 8,

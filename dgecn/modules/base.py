@@ -246,7 +246,7 @@ class PoseModule(LightningModule, abc.ABC):
         """BOP result rows of the valid estimates; ``time`` = the batch's time per image."""
         images = {(int(s), int(i)) for s, i in zip(targets.scene_id.tolist(), targets.im_id.tolist())}
         per_image = elapsed / max(len(images), 1)
-        score = getattr(est, "score", None)
+        score = est.score
         for k in torch.nonzero(est.valid).flatten().tolist():
             self.test_results.append({
                 "scene_id": int(targets.scene_id[k]),

@@ -88,14 +88,19 @@ class DGECN(PoseModule):
     def trains(self) -> bool:
         return any(p.requires_grad for p in self.parameters())
 
-    def validation_losses(self, batch: dict, est: PoseEstimate) -> dict[str, torch.Tensor]:
-        """``depth_abs_rel``: mean |d - d_gt| / d_gt of the DRN depth where both are known."""
-        out = self.extractor.forward_image(batch)
-        if "depth" not in out or not batch["has_depth"].any():
-            return {}
-        gt = batch["depth"]
-        m = (gt > 0) & (out["depth"] > 0) & batch["has_depth"].view(-1, 1, 1, 1)
-        return {"depth_abs_rel": ((out["depth"][m] - gt[m]).abs() / gt[m]).mean()} if m.any() else {}
+    def validation_step(self, batch: dict, batch_idx: int) -> None:
+        """The pose metrics, and ``val/depth_abs_rel`` (mean |d - d_gt| / d_gt of the DRN depth
+        where both are known), from one pass of the full-image network."""
+        self._check_batch(batch)
+        image_out = self.extractor.forward_image(batch)
+        targets = pose_targets(batch)
+        if "depth" in image_out and batch["has_depth"].any():
+            gt = batch["depth"]
+            m = (gt > 0) & (image_out["depth"] > 0) & batch["has_depth"].view(-1, 1, 1, 1)
+            if m.any():
+                abs_rel = ((image_out["depth"][m] - gt[m]).abs() / gt[m]).mean()
+                self.log("val/depth_abs_rel", abs_rel, batch_size=int(targets.obj_id.shape[0]))
+        self._update(self.val_metrics, self.estimate(batch, image_out), targets)
 
     @staticmethod
     def _check_batch(batch: dict) -> None:
@@ -124,12 +129,13 @@ class DGECN(PoseModule):
         """The correspondences of the GT instances (one row per ``pose_targets`` row)."""
         return self.extractor.correspondences(self.extractor(batch), batch)
 
-    def predict_instances(self, batch: dict) -> tuple[PoseEstimate, dict[str, torch.Tensor]]:
+    def predict_instances(self, batch: dict, image_out: dict | None = None) -> tuple[PoseEstimate, dict[str, torch.Tensor]]:
         """One pose per instance the extractor finds (or per GT instance with
-        ``test_instances=gt``), and those instances' RoIs (``image_index``, ``obj_id``,
-        ``score``, ``roi_center``, ``roi_scale``). No GT pose is read."""
+        ``test_instances=gt``, per detection with ``file``), and those instances' RoIs
+        (``image_index``, ``obj_id``, ``score``, ``roi_center``, ``roi_scale``). No GT pose is
+        read. ``image_out``: the full-image outputs when already computed."""
         self._check_batch(batch)
-        image_out = self.extractor.forward_image(batch)
+        image_out = self.extractor.forward_image(batch) if image_out is None else image_out
         if self.test_instances == "gt":
             rois = self.extractor.gt_rois(batch)
         elif self.test_instances == "file":
@@ -145,7 +151,7 @@ class DGECN(PoseModule):
         est = self.head(self.extractor.correspondences(out, batch))
         return PoseEstimate(est.R, est.t, est.valid, rois["score"]), rois
 
-    def estimate(self, batch: dict) -> PoseEstimate:
+    def estimate(self, batch: dict, image_out: dict | None = None) -> PoseEstimate:
         """One row per GT instance: the pose of the best-scored instance found of its object in
         its image, or invalid (a failure) when none was found."""
         targets = pose_targets(batch)
@@ -155,7 +161,7 @@ class DGECN(PoseModule):
         t = torch.zeros(n, 3, device=dev)
         valid = torch.zeros(n, dtype=torch.bool, device=dev)
         score = torch.zeros(n, device=dev)
-        est, rois = self.predict_instances(batch)
+        est, rois = self.predict_instances(batch, image_out)
         if rois["obj_id"].numel() == 0:  # nothing found in these images: every instance is a failure
             return PoseEstimate(R, t, valid, score)
         row = match_instances(batch["inst_image"], targets.obj_id, rois["image_index"], rois["obj_id"], rois["score"])
