@@ -56,9 +56,8 @@ def test_ransac_epnp_config_validation():
 def test_pointnet_shapes_valid_rotation_and_order_invariance():
     torch.manual_seed(0)
     head = PointNetPnP()
-    # break the zero-initialised output layers so the test sees the whole network
-    torch.nn.init.normal_(head.rot.weight, std=0.1)
-    torch.nn.init.normal_(head.trans.weight, std=0.1)
+    # larger output weights than the initialisation's, so the test sees the whole network
+    torch.nn.init.normal_(head.out.weight, std=0.1)
     b = batch(3, 5.0, 0.2)
     corr = b["corr"]
     est = head(corr)

@@ -121,8 +121,9 @@ def test_dgpnp_depth_ablation_and_missing_features():
     b = batch()
     with_depth = DGPnP(**SMALL_DG)
     no_depth = DGPnP(**SMALL_DG, use_depth=False)
-    assert with_depth.point_features(b["corr"]).shape[-1] == 10  # + density inside forward
-    assert no_depth.point_features(b["corr"]).shape[-1] == 6
+    frame = with_depth.frame(b["corr"])
+    assert with_depth.point_features(b["corr"], frame).shape[-1] == 11  # + density inside forward
+    assert no_depth.point_features(b["corr"], frame).shape[-1] == 9
     # without depth the head must not read the 3D points at all
     torch.manual_seed(1)
     head = DGPnP(**SMALL_DG, use_depth=False).eval()

@@ -20,6 +20,7 @@ init_from:                 # parts from other runs' checkpoints (e.g. a depth_st
   head: null
 freeze: []                 # submodules not to train, e.g. [extractor.backbone, extractor.depth_net]
 symmetric_loss: true
+rotation_term: 1.0          # + this x L_p(R, t_gt) in the pose term (0 = the paper's L_p alone)
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true

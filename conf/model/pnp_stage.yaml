@@ -9,15 +9,16 @@ init_from:                 # parts from other runs' checkpoints (e.g. a depth_st
   head: null
 freeze: []                 # submodules not to train, e.g. [extractor.backbone, extractor.depth_net]
 symmetric_loss: true
+rotation_term: 1.0          # + this x L_p(R, t_gt): the rotation's own signal (0 = the paper's L_p alone)
 reproj_weight: 0.0          # + this x keypoint reprojection loss (px); logged as train/loss_reproj
 optimizer:
   _target_: torch.optim.AdamW
   _partial_: true
   lr: 1.0e-3
   weight_decay: 1.0e-4
-scheduler_interval: epoch    # step | epoch: when the scheduler steps
-scheduler:
-  _target_: torch.optim.lr_scheduler.CosineAnnealingLR
+scheduler_interval: step     # step | epoch: when the scheduler steps
+scheduler:                   # per step: warm-up, then cosine to 1 % (total_steps from the trainer);
+  _target_: dgecn.modules.schedules.warmup_cosine   # a per-epoch cosine over 2 epochs never annealed
   _partial_: true
-  T_max: ${trainer.max_epochs}
-  eta_min: 1.0e-5
+  warmup: 0.05
+  floor: 0.01

@@ -95,6 +95,10 @@ class PoseModule(LightningModule, abc.ABC):
             is called with ``total_steps`` (the trainer's estimated stepping batches).
         loss_num_points: at most this many model points per object in L_p.
         symmetric_loss: minimise L_p over the objects' symmetries.
+        rotation_term: weight of the rotation-only term ``L_p(R, t_gt)`` added to L_p. At
+            initialisation the gradient of L_p is dominated by the translation (8-45x the
+            rotation part on the sphere benchmark); the term gives the rotation its own signal
+            and steadied training across seeds. 0 = the paper's L_p alone.
         max_skipped_steps: a run whose loss is non-finite this many steps in a row stops with
             ``FloatingPointError`` (a single bad step is skipped and counted).
         init_from: ``{depth | extractor | head: checkpoint path}``: read by ``dgecn.run.build``
@@ -110,6 +114,7 @@ class PoseModule(LightningModule, abc.ABC):
         scheduler_interval: str = "epoch",
         loss_num_points: int = 500,
         symmetric_loss: bool = True,
+        rotation_term: float = 0.0,
         max_skipped_steps: int = 20,
         init_from: Mapping[str, str | None] | None = None,
         freeze: list[str] | tuple[str, ...] = (),
@@ -121,6 +126,9 @@ class PoseModule(LightningModule, abc.ABC):
             raise ValueError(f"model.scheduler_interval must be 'step' or 'epoch', got {scheduler_interval!r}")
         if max_skipped_steps < 1:
             raise ValueError(f"model.max_skipped_steps must be >= 1, got {max_skipped_steps}")
+        if rotation_term < 0:
+            raise ValueError(f"model.rotation_term must be >= 0, got {rotation_term}")
+        self.rotation_term = rotation_term
         self.objects = dict(objects)
         self.table = ObjectTable(self.objects, loss_num_points)
         self.optimizer_factory, self.scheduler_factory = optimizer, scheduler
@@ -163,14 +171,16 @@ class PoseModule(LightningModule, abc.ABC):
 
     # ------------------------------------------------------------------ losses
     def pose_loss(self, est: PoseEstimate, targets: PoseTargets) -> torch.Tensor:
-        """L_p: mean over instances of the point-matching loss (symmetry-aware if enabled)."""
+        """L_p: mean over instances of the point-matching loss (symmetry-aware if enabled), plus
+        ``rotation_term x L_p(R, t_gt)``."""
         rows = self.table.index(targets.obj_id)
         sym = self.symmetric_loss and self.table.has_symmetries
-        per_inst = point_matching_loss(
-            est.R, est.t, targets.R, targets.t, self.table.points[rows],
-            self.table.sym_R[rows] if sym else None, self.table.sym_t[rows] if sym else None,
-        )
-        return per_inst.mean()
+        sym_R, sym_t = (self.table.sym_R[rows], self.table.sym_t[rows]) if sym else (None, None)
+        pts = self.table.points[rows]
+        loss = point_matching_loss(est.R, est.t, targets.R, targets.t, pts, sym_R, sym_t).mean()
+        if self.rotation_term > 0:
+            loss = loss + self.rotation_term * point_matching_loss(est.R, targets.t, targets.R, targets.t, pts, sym_R, sym_t).mean()
+        return loss
 
     # -------------------------------------------------------------------- train
     def training_step(self, batch: dict, batch_idx: int) -> torch.Tensor | None:

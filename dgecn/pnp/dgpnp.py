@@ -1,18 +1,24 @@
-"""DG-PnP: the Dynamic Graph PnP of DGECN (paper section 3.3).
+"""DG-PnP: the Dynamic Graph PnP of DGECN (paper section 3.3), on the shared robust front end.
 
 Each keypoint's hypothesis cluster is a graph. Edge convolution (DGCNN's asymmetric edge
 function) ``g(f_i, f_j) = ReLU(alpha (f_i - f_j) + beta f_i)`` is aggregated over the k nearest
 neighbours with weights ``lambda_j`` from the 2D distance between the hypotheses (paper eq. 2);
 the first graph is built on the 2D positions, the second on the first layer's features (the
-"dynamic graph"). Point features go through a 1x1 layer to 512 channels and are pooled per
-cluster (max + mean); each cluster is combined with its keypoint's 3D model coordinates and the
-clusters are pooled over keypoints, so the head is invariant to the order of hypotheses and of
-keypoints; an MLP (512-256) gives an allocentric 6D rotation and a SITE translation.
+"dynamic graph"). Per-hypothesis features (2D position, depth, RGB, confidence) are embedded
+and pooled per cluster (max + mean, weighted by the robust membership), each cluster is
+combined with its keypoint's 3D model coordinates and the clusters are pooled over keypoints,
+so the head is invariant to the order of hypotheses and of keypoints; an MLP (512-256) gives
+the rotation and translation parameters that ``LearnedPnPHead`` decodes.
 
-Capacity follows the authors' released ``DG_PnP`` (EdgeConv 6->32 and 64->64, 1x1 conv to
-512, max+avg pool, MLP 512-256). Departures, for masking and batch-independence: LayerNorm in
-place of BatchNorm (padding never enters a statistic), and the per-cluster embedding that
-carries the keypoint's 3D coordinates (their network regresses from one global cloud).
+Structure and widths: the authors' released ``DG_PnP`` runs EdgeConv 6->32 and 64->64, a 1x1
+layer to 512 on every point, then max+avg pooling and an MLP 512-256. Here the wide (512) layer
+runs after the per-cluster pooling, on ``G`` cluster codes per instance instead of on the
+``G x M`` hypotheses (1,600 on the sphere benchmark), and the points are embedded at
+``point_dim`` (128): the training step is about 10x cheaper with the same components.
+Departures, for masking and batch-independence: LayerNorm in place of BatchNorm (padding never
+enters a statistic), and the per-cluster embedding that carries the keypoint's 3D coordinates
+(their network regresses from one global cloud). Inputs are expressed in the cluster frame
+(``clusters.py``), which is what made the head learn on the sphere benchmark.
 """
 
 from __future__ import annotations
@@ -23,10 +29,12 @@ import torch
 from torch import nn
 
 from ..extractors.base import Correspondences
-from .base import PnPHead, PoseEstimate, decode_allo6d_site
-from .pointnet import mlp
+from .clusters import ClusterFrame
+from .decode import affine_rot6d
+from .learned import LearnedPnPHead
+from .layers import masked_max, masked_pool, mlp
 
-__all__ = ["DGPnP", "EdgeConv", "knn_graph", "masked_max", "masked_pool"]
+__all__ = ["DGPnP", "EdgeConv", "edge_weights", "knn_graph"]
 
 _FAR = 1e12
 
@@ -99,109 +107,80 @@ class EdgeConv(nn.Module):
         return self.norm(out)
 
 
-def masked_max(f: torch.Tensor, valid: torch.Tensor, dim: int) -> torch.Tensor:
-    """Max of ``f (..., S, C)`` over ``dim`` where ``valid``; sets with no valid member give 0."""
-    if bool(valid.all()):
-        return f.max(dim).values
-    mx = f.masked_fill(~valid[..., None], float("-inf")).max(dim).values
-    return torch.where(torch.isfinite(mx), mx, torch.zeros_like(mx))
-
-
-def masked_pool(f: torch.Tensor, valid: torch.Tensor, dim: int, weight: torch.Tensor | None = None) -> torch.Tensor:
-    """Max and (weighted) mean of ``f`` over ``dim`` where ``valid``, concatenated.
-
-    Args:
-        f: ``(..., S, C)`` with ``S`` at ``dim``; valid: bool of ``f.shape[:-1]``;
-        weight: optional non-negative weights of the mean, shape of ``valid``.
-
-    Returns:
-        ``(..., 2C)``; sets with no valid member pool to 0.
-    """
-    dim = dim % f.dim()
-    mx = masked_max(f, valid, dim)
-    w = valid.to(f.dtype) if weight is None else weight.to(f.dtype) * valid
-    w = w / w.sum(dim, keepdim=True).clamp_min(1e-12)
-    mean = (f * w[..., None]).sum(dim)
-    return torch.cat((mx, mean), -1)
-
-
-class DGPnP(PnPHead):
+class DGPnP(LearnedPnPHead):
     """Dynamic Graph PnP.
 
-    Per-hypothesis input: RoI-normalised 2D position (2), confidence (1), the log mean distance
-    to its 2D graph neighbours (1, a local density: outliers are isolated), and from
-    ``Correspondences.feat``: the camera-frame 3D point from depth (3, metres, with a
-    "depth known" flag) and RGB (3). ``use_depth=False`` drops the 3D point (the paper's depth
-    ablation); ``use_rgb=False`` drops the colour; without ``feat`` both must be off.
+    Per-hypothesis input, in the cluster frame: 2D position (2), offset from its cluster's
+    robust centre (2), membership (1), confidence (1), the log mean distance to its 2D graph
+    neighbours (1, a local density: outliers are isolated), and from ``Correspondences.feat``:
+    the depth of its camera-frame 3D point relative to the cluster frame's depth estimate in
+    units of the object's size, with a "depth known" flag (2), and RGB (3). ``use_depth=False``
+    drops the depth (the paper's Table 4 ablation); ``use_rgb=False`` drops the colour; without
+    ``feat`` both must be off.
 
     Args:
         k: neighbours of each hypothesis in the graphs.
         edge_dims: output widths of the EdgeConv layers (the first on the 2D graph, the rest
             on dynamic feature-space graphs).
-        emb_dim: width of the 1x1 layer before the per-cluster pooling (512 in the paper).
+        point_dim: width of the per-hypothesis embedding that is pooled per cluster.
+        emb_dim: width of the wide layer on the pooled cluster codes (512 in the paper).
         keypoint_dim: width of the per-cluster code combined with the 3D coordinates.
         fc: widths of the MLP after pooling over keypoints.
-        bandwidth: ``h`` of the edge weights, in RoI units (0.05 = 5 % of the RoI side).
+        bandwidth: ``h`` of the edge weights, in cluster-frame units (1 = the RMS distance of
+            the cluster centres from their mean).
+        graph_points: the graphs are built on the ``graph_points`` hypotheses of each cluster
+            with the largest membership x confidence (``None`` = all): the outliers a robust
+            centre discards carry no information, and the graph costs grow with the points
+            (k-NN quadratically). 64 of the sphere's 200 make a training step ~4x cheaper.
         aggr: ``"weighted"`` (paper eq. 2) or ``"max"`` (DGCNN).
         dynamic: recompute the graph in feature space after the first layer.
         use_depth, use_rgb: which parts of ``feat`` are read.
+        **learned: ``LearnedPnPHead`` options (robust_init, rot6d, rot_init, translation, refine, ...).
     """
-
-    differentiable = True
 
     def __init__(
         self,
-        k: int = 16,
+        k: int = 10,
         edge_dims: Sequence[int] = (32, 64),
+        point_dim: int = 128,
         emb_dim: int = 512,
         keypoint_dim: int = 128,
         fc: Sequence[int] = (512, 256),
-        bandwidth: float = 0.05,
+        bandwidth: float = 0.1,
+        graph_points: int | None = 64,
         aggr: str = "weighted",
         dynamic: bool = True,
         use_depth: bool = True,
         use_rgb: bool = True,
+        **learned,
     ) -> None:
-        super().__init__()
+        super().__init__(**learned)
         if k < 1:
             raise ValueError(f"pnp.k must be >= 1, got {k}")
         if bandwidth <= 0:
-            raise ValueError(f"pnp.bandwidth must be > 0 (RoI units), got {bandwidth}")
+            raise ValueError(f"pnp.bandwidth must be > 0 (cluster-frame units), got {bandwidth}")
         if not edge_dims:
             raise ValueError("pnp.edge_dims needs at least one EdgeConv layer")
-        self.k, self.bandwidth, self.dynamic = k, bandwidth, dynamic
+        if graph_points is not None and graph_points < 1:
+            raise ValueError(f"pnp.graph_points must be >= 1 or null, got {graph_points}")
+        self.k, self.bandwidth, self.dynamic, self.graph_points = k, bandwidth, dynamic, graph_points
         self.use_depth, self.use_rgb = use_depth, use_rgb
-        in_dim = 4 + (4 if use_depth else 0) + (3 if use_rgb else 0)
+        in_dim = 7 + (2 if use_depth else 0) + (3 if use_rgb else 0)
         dims = [in_dim, *edge_dims]
         self.edge_convs = nn.ModuleList(EdgeConv(a, b, aggr) for a, b in zip(dims[:-1], dims[1:]))
-        self.embed = mlp([sum(edge_dims), emb_dim], norm=True)
-        # weights of the cluster's mean pool: a learned score minus gain x log neighbour distance,
-        # so isolated hypotheses (outliers) start with ~exp(-3 * 2.4) of an inlier's weight
-        self.attention = nn.Linear(emb_dim, 1)
-        nn.init.zeros_(self.attention.weight)
-        nn.init.zeros_(self.attention.bias)
-        self.density_gain = nn.Parameter(torch.tensor(3.0))
-        # cluster code from [max, attention-mean of the embedding, attention-mean of the inputs]
-        self.keypoint = mlp([2 * emb_dim + in_dim, keypoint_dim], norm=True)
-        # (code outer [c / rho, 1]) pooled over keypoints (max + mean), plus log rho
-        self.fc = mlp([2 * keypoint_dim * 4 + 1, *fc], norm=True)
-        self.rot = nn.Linear(fc[-1], 6)
-        self.trans = nn.Linear(fc[-1], 3)
-        # linear path from the inputs' robust cluster centroids, outer the 3D coordinates and
-        # summed over keypoints: sum_g X_g c_g^T is the Kabsch cross-covariance of the pose
-        self.skip_rot = nn.Linear(in_dim * 4, 6, bias=False)
-        self.skip_trans = nn.Linear(in_dim * 4, 3, bias=False)
-        nn.init.zeros_(self.skip_rot.weight)
-        nn.init.zeros_(self.skip_trans.weight)
-        with torch.no_grad():  # start at the identity allocentric rotation, RoI centre, unit SITE depth
-            self.rot.weight.mul_(0.1)
-            self.trans.weight.mul_(0.1)
-            self.rot.bias.copy_(torch.tensor([1.0, 0, 0, 0, 1.0, 0]))
-            self.trans.bias.copy_(torch.tensor([0.0, 0.0, 1.0]))
+        self.embed = mlp([in_dim + sum(edge_dims), point_dim], norm=True)
+        # cluster code from [max, member-weighted mean of the embedding, member-weighted mean of
+        # the inputs, the centre in the frame, log spread, mass]: the wide layer runs here
+        self.keypoint = mlp([2 * point_dim + in_dim + 4, emb_dim, keypoint_dim], norm=True)
+        # (code outer [X_g, 1]) pooled over keypoints (max + mean), plus the affine rotation
+        # prior (6) and the log angular size of the object (1)
+        self.fc = mlp([2 * keypoint_dim * 4 + 7, *fc], norm=True)
+        self.out = self.pose_output(fc[-1])
 
-    def point_features(self, corr: Correspondences) -> torch.Tensor:
-        """``(N, G, M, X)`` per-hypothesis inputs (see the class docstring)."""
-        parts = [corr.normalized_x2d(), corr.weight[..., None]]
+    def point_features(self, corr: Correspondences, frame: ClusterFrame) -> torch.Tensor:
+        """``(N, G, M, X - 1)`` per-hypothesis inputs (the class docstring, less the density)."""
+        pos = frame.normalize(corr.x2d, corr.K)
+        parts = [pos, pos - frame.uv[:, :, None], frame.member[..., None], corr.weight[..., None]]
         if self.use_depth or self.use_rgb:
             if corr.feat is None or corr.feat.shape[-1] < 6:
                 raise ValueError(
@@ -211,53 +190,55 @@ class DGPnP(PnPHead):
                 )
             if self.use_depth:
                 xyz = corr.feat[..., :3]
-                parts += [xyz, (xyz[..., 2:3] > 0).to(xyz.dtype)]
+                known = (xyz[..., 2:3] > 0).to(xyz.dtype)
+                z_virtual = (xyz @ frame.V[:, None])[..., 2:3]  # V^T p, its z: depth along the virtual axis
+                z_frame = frame.depth[:, None, None, None]
+                dz = ((z_virtual - z_frame) / frame.rho[:, None, None, None]).clamp(-5, 5) * known
+                parts += [dz, known]
             if self.use_rgb:
-                parts.append(corr.feat[..., 3:6])
+                parts.append(corr.feat[..., 3:6] - 0.5)
         return torch.cat(parts, -1)
 
-    def forward(self, corr: Correspondences) -> PoseEstimate:
+    def regress(self, corr: Correspondences, frame: ClusterFrame) -> torch.Tensor:
         N, G, M = corr.num_instances, corr.num_groups, corr.num_hypotheses
         valid = corr.valid.reshape(N * G, M)
-        pos = corr.normalized_x2d().reshape(N * G, M, 2)
-        f = self.point_features(corr).reshape(N * G, M, -1)
-        f = f * valid[..., None]  # padded entries may hold anything
+        f = self.point_features(corr, frame).reshape(N * G, M, -1)
+        member = frame.member.reshape(N * G, M) * valid
+        conf = corr.weight.reshape(N * G, M)
+        if self.graph_points is not None and self.graph_points < M:
+            score = (member * conf).masked_fill(~valid, -1.0)
+            keep = score.topk(self.graph_points, dim=1).indices  # (N*G, P): an index selection, no gradient needed
+            f = torch.gather(f, 1, keep[..., None].expand(-1, -1, f.shape[-1]))
+            valid, member, conf = (torch.gather(x, 1, keep) for x in (valid, member, conf))
+            M = self.graph_points
+        pos = f[..., :2]
         idx, ok = knn_graph(pos, valid, self.k)
         d2_nb = (_gather(pos, idx) - pos[:, :, None]).square().sum(-1)
         lam = edge_weights(pos, idx, ok, self.bandwidth, d2_nb)
-        # local density of the cluster around each hypothesis (outliers are isolated): the log
-        # mean distance to its graph neighbours, in RoI units
         d_nb = d2_nb.clamp_min(1e-12).sqrt()  # (a safe gradient at the point itself)
         density = torch.log((d_nb * ok).sum(-1, keepdim=True) / ok.sum(-1, keepdim=True).clamp_min(1) + 1e-3)
-        f = torch.cat((f, density * valid[..., None]), -1)
-        f_in = f
-        outs = []
+        f = torch.cat((f, density), -1) * valid[..., None]  # padded entries may hold anything
+        f_in, outs = f, [f]
         for layer_i, conv in enumerate(self.edge_convs):
             if layer_i > 0 and self.dynamic:
                 idx, ok = knn_graph(f, valid, self.k)
                 lam = edge_weights(pos, idx, ok, self.bandwidth)
             f = conv(f, idx, lam)
             outs.append(f)
-        e = self.embed(torch.cat(outs, -1))  # (N*G, M, E)
-        score = (self.attention(e)[..., 0] - self.density_gain * density[..., 0]).masked_fill(~valid, float("-inf"))
-        attn = torch.softmax(score, dim=1).nan_to_num(0.0) * corr.weight.reshape(N * G, M)  # empty clusters -> 0
-        attn = attn / attn.sum(1, keepdim=True).clamp_min(1e-12)
-        mx = masked_max(e, valid, dim=1)
-        centroid = torch.einsum("bm,bmc->bc", attn, f_in)  # (N*G, X) robust centroid of the inputs
-        cluster = torch.cat((mx, torch.einsum("bm,bme->be", attn, e), centroid), -1)
+        e = self.embed(torch.cat(outs, -1))  # (N*G, M, P) >= 0
+        mx = masked_max(e * member[..., None], valid, dim=1)  # outliers (membership ~0) cannot win
+        wm = member * conf
+        wm = wm / wm.sum(1, keepdim=True).clamp_min(1e-12)
+        rel_rms = (f_in[..., 2:4].square().sum(-1) * wm).sum(1, keepdim=True).clamp_min(1e-12).sqrt()
+        cluster = torch.cat(
+            (mx, torch.einsum("bm,bmc->bc", wm, e), torch.einsum("bm,bmc->bc", wm, f_in), frame.uv.reshape(N * G, 2),
+             rel_rms.log(), frame.mass.reshape(N * G, 1)), -1
+        )
         code = self.keypoint(cluster).view(N, G, -1)  # (N, G, D)
-        # the keypoint's 3D model coordinates, scale-normalised per instance
-        gvalid = corr.valid.any(-1)  # (N, G)
-        vw = corr.valid.to(corr.x3d.dtype)[..., None]
-        c = (corr.x3d * vw).sum(2) / vw.sum(2).clamp_min(1.0)  # (N, G, 3)
-        gw = gvalid.to(c.dtype)[..., None]
-        c_mean = (c * gw).sum(1, keepdim=True) / gw.sum(1, keepdim=True).clamp_min(1.0)
-        rho = (((c - c_mean).square().sum(-1, keepdim=True) * gw).sum(1) / gw.sum(1).clamp_min(1.0)).sqrt().clamp_min(1e-6)
-        c_hom = torch.cat(((c - c_mean) / rho[:, None], torch.ones_like(c[..., :1])), -1)  # (N, G, 4)
-        joint = (code[..., :, None] * c_hom[..., None, :]).flatten(2)  # (N, G, 4D): sum_g code_g c_g^T is Kabsch-like
+        gvalid = frame.gvalid
+        X_hom = torch.cat((frame.X, torch.ones_like(frame.X[..., :1])), -1)  # (N, G, 4)
+        joint = (code[..., :, None] * X_hom[..., None, :]).flatten(2)  # (N, G, 4D): sum_g code_g X_g^T is Kabsch-like
         pooled = masked_pool(joint, gvalid, dim=1)  # (N, 8D)
-        h = self.fc(torch.cat((pooled, rho.log()), -1))
-        gw_n = gw / gw.sum(1, keepdim=True).clamp_min(1.0)
-        kabsch = (centroid.view(N, G, -1, 1) * c_hom[..., None, :] * gw_n[..., None]).sum(1).flatten(1)  # (N, 4X)
-        R, t = decode_allo6d_site(self.rot(h) + self.skip_rot(kabsch), self.trans(h) + self.skip_trans(kabsch), corr)
-        return PoseEstimate(R=R, t=t, valid=gvalid.any(-1))
+        prior = affine_rot6d(frame, self.rot6d)
+        h = self.fc(torch.cat((pooled, prior, frame.spread.log()[:, None]), -1))
+        return self.out(h)

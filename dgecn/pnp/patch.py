@@ -7,11 +7,13 @@ LeakyReLU(0.1).
 
 Dense extractors give ``Correspondences.maps``/``mask`` themselves. For sparse hypotheses (the
 sphere benchmark, keypoint voting) ``splat_hypotheses`` builds the dense form: the hypotheses
-are splatted bilinearly onto a ``size x size`` grid over the RoI (``extent`` x its side), one
-channel pair per group (its confidence mass, normalised per group, and the group's mean
-confidence in the cell), plus two channels of the cells' RoI coordinates and an occupancy mask.
-Bilinear splatting keeps sub-cell positions, so the maps are differentiable in ``x2d`` and
-``weight``.
+are splatted bilinearly onto a ``size x size`` grid over ``extent`` units of the cluster frame
+(``clusters.py``: centred on the object's keypoint clusters, scaled by their spread), one
+channel pair per group (its mass, the confidence times the robust membership, normalised per
+group, and the group's mean confidence in the cell), plus two channels of the cells'
+coordinates and an occupancy mask. Bilinear splatting keeps sub-cell positions, so the maps
+are differentiable in ``x2d`` and ``weight``. The head then decodes through
+``LearnedPnPHead`` like the others.
 """
 
 from __future__ import annotations
@@ -20,18 +22,25 @@ import torch
 from torch import nn
 
 from ..extractors.base import Correspondences
-from .base import PnPHead, PoseEstimate, decode_allo6d_site
+from .clusters import ClusterFrame
+from .decode import affine_rot6d
+from .learned import LearnedPnPHead
 
 __all__ = ["PatchPnP", "splat_hypotheses"]
 
 
-def splat_hypotheses(corr: Correspondences, size: int = 64, extent: float = 1.5) -> tuple[torch.Tensor, torch.Tensor]:
+def splat_hypotheses(
+    corr: Correspondences, size: int = 64, extent: float = 1.5, pos: torch.Tensor | None = None, mass_weight: torch.Tensor | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Dense form of sparse hypotheses.
 
     Args:
         corr: ``G`` groups of ``M`` hypotheses per instance.
         size: grid cells per side.
-        extent: the grid covers ``extent`` x the RoI side, centred on the RoI.
+        extent: the grid covers ``extent`` units of ``pos`` (by default ``extent`` x the RoI
+            side), centred on 0.
+        pos: ``(N, G, M, 2)`` the hypotheses' positions, default ``corr.normalized_x2d()``.
+        mass_weight: ``(N, G, M)`` the weights splatted as mass, default ``corr.weight``.
 
     Returns:
         ``maps (N, 2G + 3, size, size)``: per group (mass, mean confidence), then the cells'
@@ -41,8 +50,9 @@ def splat_hypotheses(corr: Correspondences, size: int = 64, extent: float = 1.5)
     N, G, M = corr.num_instances, corr.num_groups, corr.num_hypotheses
     dev, dt = corr.x2d.device, corr.x2d.dtype
     # continuous grid coordinates: cell c covers [c, c+1), its centre is at c + 0.5
-    g = (corr.normalized_x2d() / extent + 0.5) * size - 0.5  # (N, G, M, 2)
-    w = corr.weight * corr.valid  # (N, G, M)
+    pos = corr.normalized_x2d() if pos is None else pos
+    g = (pos / extent + 0.5) * size - 0.5  # (N, G, M, 2)
+    w = (corr.weight if mass_weight is None else mass_weight) * corr.valid  # (N, G, M)
     x0 = g.floor()
     frac = g - x0
     x0 = x0.long()
@@ -71,30 +81,31 @@ def splat_hypotheses(corr: Correspondences, size: int = 64, extent: float = 1.5)
     return maps, occupied
 
 
-class PatchPnP(PnPHead):
+class PatchPnP(LearnedPnPHead):
     """GDR-Net's Patch-PnP.
 
     Args:
         num_groups: ``G`` of the sparse form (the dense form then has ``2G + 3`` channels);
             ignored when the extractor gives ``maps``.
         in_channels: channels of the extractor's ``maps``; ``None`` = the splatted sparse form.
-        size, extent: grid of ``splat_hypotheses`` (GDR-Net reads 64x64 maps).
+        size, extent: grid of ``splat_hypotheses`` (GDR-Net reads 64x64 maps); ``extent`` in
+            cluster-frame units (1 = the RMS distance of the cluster centres from their mean).
         channels: width of the three conv blocks.
         fc: the two FC widths.
+        **learned: ``LearnedPnPHead`` options (robust_init, rot6d, rot_init, translation, refine, ...).
     """
-
-    differentiable = True
 
     def __init__(
         self,
         num_groups: int = 8,
         in_channels: int | None = None,
         size: int = 64,
-        extent: float = 1.5,
+        extent: float = 5.0,
         channels: int = 128,
         fc: tuple[int, int] = (1024, 256),
+        **learned,
     ) -> None:
-        super().__init__()
+        super().__init__(**learned)
         if size % 8 != 0:
             raise ValueError(f"pnp.size must be a multiple of 8 (three stride-2 convs), got {size}")
         if channels % 32 != 0:
@@ -112,15 +123,10 @@ class PatchPnP(PnPHead):
         self.fc = nn.Sequential(
             nn.Linear(flat, fc[0]), nn.LeakyReLU(0.1, inplace=True), nn.Linear(fc[0], fc[1]), nn.LeakyReLU(0.1, inplace=True)
         )
-        self.rot = nn.Linear(fc[1], 6)
-        self.trans = nn.Linear(fc[1], 3)
-        with torch.no_grad():
-            self.rot.weight.mul_(0.1)
-            self.trans.weight.mul_(0.1)
-            self.rot.bias.copy_(torch.tensor([1.0, 0, 0, 0, 1.0, 0]))
-            self.trans.bias.copy_(torch.tensor([0.0, 0.0, 1.0]))
+        self.fc2 = nn.Sequential(nn.Linear(fc[1] + 7, fc[1]), nn.LeakyReLU(0.1, inplace=True))  # + the rotation prior, log size
+        self.out = self.pose_output(fc[1])
 
-    def dense_form(self, corr: Correspondences) -> torch.Tensor:
+    def dense_form(self, corr: Correspondences, frame: ClusterFrame | None = None) -> torch.Tensor:
         """``(N, C, size, size)`` the maps this head reads."""
         if self.read_maps:
             if corr.maps is None:
@@ -135,9 +141,11 @@ class PatchPnP(PnPHead):
             return maps
         if corr.num_groups != self.num_groups:
             raise ValueError(f"PatchPnP was built for pnp.num_groups={self.num_groups} groups, got {corr.num_groups}")
-        return splat_hypotheses(corr, self.size, self.extent)[0]
+        frame = self.frame(corr) if frame is None else frame
+        pos = frame.normalize(corr.x2d, corr.K)
+        return splat_hypotheses(corr, self.size, self.extent, pos=pos, mass_weight=corr.weight * frame.member)[0]
 
-    def forward(self, corr: Correspondences) -> PoseEstimate:
-        h = self.fc(self.conv(self.dense_form(corr)).flatten(1))
-        R, t = decode_allo6d_site(self.rot(h), self.trans(h), corr)
-        return PoseEstimate(R=R, t=t, valid=torch.ones(R.shape[0], dtype=torch.bool, device=R.device))
+    def regress(self, corr: Correspondences, frame: ClusterFrame) -> torch.Tensor:
+        h = self.fc(self.conv(self.dense_form(corr, frame)).flatten(1))
+        h = self.fc2(torch.cat((h, affine_rot6d(frame, self.rot6d), frame.spread.log()[:, None]), -1))
+        return self.out(h)

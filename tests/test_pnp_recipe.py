@@ -1,0 +1,230 @@
+"""The learned heads' shared recipe: robust centres, the cluster frame, the rotation prior, the
+translation modes, test-time refinement, the rotation term and the per-step schedule."""
+
+import dataclasses
+import math
+
+import pytest
+import torch
+from hydra import compose, initialize_config_dir
+from hydra.utils import instantiate
+
+from datamodules.sphere import SphereDataset, collate_correspondence_samples, cube_keypoints
+from dgecn.geometry import axis_angle_to_matrix, egocentric_to_allocentric, project, transform, view_rotation
+from dgecn.modules.schedules import warmup_cosine
+from dgecn.pnp import DGPnP, PatchPnP, PointNetPnP
+from dgecn.pnp.clusters import cluster_frame, meanshift
+from dgecn.pnp.decode import affine_rotation, decode_pose, lsq_translation, rot6d_decode, rot6d_encode
+from dgecn.pnp.refine import matrix_to_axis_angle, refine_on_centroids
+
+from .conftest import ROOT
+
+KP = torch.as_tensor(cube_keypoints()).float()
+
+
+def batch(n=8, sigma=2.0, ratio=0.3, seed=0, M=100, stream=7):
+    ds = SphereDataset(n, sigma, ratio, num_hypotheses=M, seed=seed, stream=stream)
+    return collate_correspondence_samples([ds[i] for i in range(n)])
+
+
+def rot_deg(R1, R2):
+    c = (((R1.transpose(-1, -2) @ R2).diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+    return torch.rad2deg(torch.arccos(c))
+
+
+def drop_outliers(corr):
+    return dataclasses.replace(corr, valid=corr.valid & corr.inlier)
+
+
+# ------------------------------------------------------------------ robust centres
+def test_meanshift_finds_the_inlier_mean_among_uniform_outliers():
+    g = torch.Generator().manual_seed(0)
+    inl = torch.randn(16, 70, 2, generator=g) * 3.0 + torch.tensor([120.0, 90.0])
+    out = torch.rand(16, 30, 2, generator=g) * torch.tensor([640.0, 480.0])
+    x = torch.cat((inl, out), 1)
+    c, sigma, member = meanshift(x, torch.ones(16, 100), torch.full((16,), 100.0))
+    true_mean = inl.mean(1)
+    assert (c - true_mean).norm(dim=-1).max() < 0.5  # pixels
+    assert (x.mean(1) - true_mean).norm(dim=-1).min() > 30  # the plain mean is pulled away
+    assert torch.allclose(sigma, torch.full_like(sigma, 3.0), rtol=0.2)
+    assert member[:, :70].min() > 0.2 and member[:, 70:].median() < 1e-3
+
+
+def test_meanshift_is_differentiable_and_ignores_zero_weights():
+    x = (torch.randn(4, 20, 2) * 2 + 50).requires_grad_(True)
+    w = torch.ones(4, 20).requires_grad_(True)
+    c, _, _ = meanshift(x, w, torch.full((4,), 100.0))
+    c.sum().backward()
+    assert torch.isfinite(x.grad).all() and x.grad.abs().sum() > 0 and torch.isfinite(w.grad).all()
+    junk = torch.cat((x.detach(), torch.full((4, 5, 2), 1e4)), 1)
+    wj = torch.cat((torch.ones(4, 20), torch.zeros(4, 5)), 1)
+    c2, _, m2 = meanshift(junk, wj, torch.full((4,), 100.0))
+    assert torch.allclose(c2, c.detach(), atol=1e-4) and (m2[:, 20:] == 0).all()
+
+
+def test_cluster_frame_centres_the_keypoints_and_weights_groups():
+    b = batch(sigma=1.0)
+    fr = cluster_frame(b["corr"])
+    assert (fr.centroid - b["kp2d_gt"]).norm(dim=-1).max() < 1.0
+    assert torch.allclose(fr.uv.mean(1), torch.zeros(8, 2), atol=0.05)  # centred, unit RMS (in virtual coordinates)
+    assert torch.allclose(fr.uv.square().sum(-1).mean(1), torch.ones(8), atol=0.1)
+    assert torch.allclose(fr.group_weight.sum(1), torch.ones(8))
+    assert torch.allclose(fr.rho, torch.full((8,), math.sqrt(0.75)), atol=1e-5)  # the cube corners' RMS radius
+    # the depth the frame suggests is within ~20 % of the true depth of the cube's centre
+    assert ((fr.depth / b["t_gt"].norm(dim=-1)) - 1).abs().max() < 0.2
+
+
+# ------------------------------------------------------------------ decoding
+@pytest.mark.parametrize("mode", ["rows", "cols"])
+def test_rot6d_modes_round_trip(mode):
+    R = axis_angle_to_matrix(torch.randn(10, 3))
+    assert torch.allclose(rot6d_decode(rot6d_encode(R, mode), mode), R, atol=1e-5)
+
+
+def test_affine_rotation_is_the_allocentric_rotation_of_a_distant_object():
+    b = batch(sigma=0.0, ratio=0.0)
+    corr = b["corr"]
+    # push the objects far away (weak perspective), keeping their directions
+    t_far = b["t_gt"] * 40
+    x2d = project(transform(KP, b["R_gt"], t_far), corr.K)[:, :, None].expand_as(corr.x2d).contiguous()
+    fr = cluster_frame(dataclasses.replace(corr, x2d=x2d, roi_scale=corr.roi_scale / 40))
+    B = affine_rotation(fr)
+    R_allo = egocentric_to_allocentric(b["R_gt"], t_far)
+    rows = R_allo[:, :2]
+    cos = torch.nn.functional.cosine_similarity(B, rows, dim=-1)
+    assert cos.min() > 0.999
+
+
+def test_lsq_translation_recovers_t_given_the_rotation():
+    b = batch(sigma=0.0, ratio=0.3)
+    fr = cluster_frame(b["corr"])
+    t = lsq_translation(b["R_gt"], fr, b["corr"].K, b["t_gt"] + torch.tensor([0.5, -0.3, 1.0]))
+    assert (t - b["t_gt"]).norm(dim=-1).max() < 1e-3  # metres; the ridge toward t_prev is 1e-6 of the curvature
+
+
+def test_decode_pose_lsq_with_the_true_rotation_is_exact():
+    b = batch(sigma=0.0, ratio=0.3)
+    corr = b["corr"]
+    fr = cluster_frame(corr)
+    t_mean = b["t_gt"]  # the cube is centred on its keypoints: X_mean = 0
+    R_allo = egocentric_to_allocentric(b["R_gt"], t_mean)
+    R, t = decode_pose(rot6d_encode(R_allo, "rows"), torch.zeros(8, 3), corr, fr, "rows", "lsq")
+    assert rot_deg(R, b["R_gt"]).max() < 0.05 and (t - b["t_gt"]).norm(dim=-1).max() < 2e-3
+
+
+def test_pose_options_are_checked_by_name():
+    for opt, bad in (("rot6d", "quat"), ("translation", "roi"), ("robust_init", "median"), ("rot_init", "kabsch"), ("refine", "lm")):
+        with pytest.raises(ValueError, match=f"pnp.{opt}"):
+            DGPnP(**{opt: bad})
+
+
+# ------------------------------------------------------------------ refinement
+def test_refine_on_centroids_converges_from_a_wrong_start():
+    b = batch(sigma=0.0, ratio=0.3)
+    fr = cluster_frame(b["corr"])
+    dR = axis_angle_to_matrix(torch.tensor([[0.2, -0.15, 0.1]]).expand(8, 3))  # ~15 degrees
+    R0, t0 = b["R_gt"] @ dR, b["t_gt"] + torch.tensor([0.2, -0.1, 0.4])
+    R, t, ok = refine_on_centroids(R0, t0, fr, b["corr"].K, iterations=20, differentiable=False)
+    assert ok.all() and rot_deg(R, b["R_gt"]).max() < 0.05 and (t - b["t_gt"]).norm(dim=-1).max() < 1e-3
+
+
+def test_refined_pose_carries_gradients_to_the_hypotheses():
+    b = batch(sigma=2.0, ratio=0.1, n=4)
+    x2d = b["corr"].x2d.clone().requires_grad_(True)
+    head = DGPnP(k=6, edge_dims=(16, 16), point_dim=16, emb_dim=32, keypoint_dim=16, fc=(32, 16), refine="gn").eval()
+    est = head(dataclasses.replace(b["corr"], x2d=x2d))
+    est.t.sum().backward()
+    assert torch.isfinite(x2d.grad).all() and x2d.grad.abs().sum() > 0
+
+
+def test_matrix_to_axis_angle_inverts_axis_angle_to_matrix():
+    aa = torch.randn(20, 3)
+    aa = aa / aa.norm(dim=-1, keepdim=True) * torch.rand(20, 1) * 3.0
+    assert torch.allclose(matrix_to_axis_angle(axis_angle_to_matrix(aa)), aa, atol=1e-4)
+
+
+# ------------------------------------------------------------------ robust pooling
+def test_pointnet_pooled_codes_barely_change_when_the_outliers_are_removed():
+    b = batch(sigma=2.0, ratio=0.3, n=8)
+    torch.manual_seed(0)
+    head = PointNetPnP(hidden=64, fc=(64, 32)).eval()
+    full, clean = b["corr"], drop_outliers(b["corr"])
+    with torch.no_grad():
+        a = head.pooled(full, head.frame(full))
+        c = head.pooled(clean, head.frame(clean))
+    rel = (a - c).norm() / c.norm()
+    assert rel < 0.02  # measured 0.3 %; Single-Stage's plain max-pool changed 53 % (docs/fig5_cpu.md)
+
+
+def test_dgpnp_pose_barely_changes_when_the_outliers_are_removed():
+    b = batch(sigma=2.0, ratio=0.3, n=8)
+    torch.manual_seed(0)
+    head = DGPnP(k=6, edge_dims=(16, 16), point_dim=32, emb_dim=64, keypoint_dim=16, fc=(32, 16)).eval()
+    with torch.no_grad():
+        e1, e2 = head(b["corr"]), head(drop_outliers(b["corr"]))
+    assert rot_deg(e1.R, e2.R).max() < 1.0 and (e1.t - e2.t).norm(dim=-1).max() < 0.02
+
+
+@pytest.mark.parametrize("cls", [PointNetPnP, PatchPnP, DGPnP])
+def test_the_prior_alone_is_already_a_pose(cls):
+    """At initialisation (small output weights) the affine prior + least squares give a pose
+    within a few degrees: the network learns a correction, not the geometry from nothing."""
+    b = batch(sigma=2.0, ratio=0.3, n=8)
+    torch.manual_seed(0)
+    kw = dict(size=32, channels=32, fc=(64, 32)) if cls is PatchPnP else {}
+    head = cls(**kw).eval()
+    with torch.no_grad():
+        est = head(b["corr"])
+    assert rot_deg(est.R, b["R_gt"]).median() < 10 and (est.t - b["t_gt"]).norm(dim=-1).median() < 0.2
+
+
+# ------------------------------------------------------------------ loss and schedule
+def test_rotation_term_adds_the_rotation_only_point_matching_loss():
+    from dgecn.modules import PnPStage
+    from dgecn.modules.base import PoseTargets
+    from dgecn.objects import ObjectModel
+    from dgecn.pnp import PoseEstimate
+
+    objects = {1: ObjectModel(obj_id=1, name="cube", points=KP, diameter=math.sqrt(3.0))}
+    R = torch.eye(3)[None]
+    t_gt = torch.tensor([[0.0, 0.0, 5.0]])
+    est = PoseEstimate(R=R, t=t_gt + torch.tensor([[0.1, 0.0, 0.0]]), valid=torch.ones(1, dtype=torch.bool))
+    targets = PoseTargets(R=R, t=t_gt, obj_id=torch.tensor([1]), K=torch.eye(3)[None])
+    plain = PnPStage(head=DGPnP(), objects=objects, rotation_term=0.0).pose_loss(est, targets)
+    both = PnPStage(head=DGPnP(), objects=objects, rotation_term=1.0).pose_loss(est, targets)
+    assert torch.allclose(plain, torch.tensor(0.1)) and torch.allclose(both, plain)  # the rotation is right
+    R_bad = axis_angle_to_matrix(torch.tensor([[0.0, 0.0, 0.1]]))
+    est2 = dataclasses.replace(est, R=R_bad)
+    d_rot = (transform(KP, R_bad, t_gt) - transform(KP, R, t_gt)).norm(dim=-1).mean()
+    both2 = PnPStage(head=DGPnP(), objects=objects, rotation_term=1.0).pose_loss(est2, targets)
+    plain2 = PnPStage(head=DGPnP(), objects=objects, rotation_term=0.0).pose_loss(est2, targets)
+    assert torch.allclose(both2 - plain2, d_rot, atol=1e-6)
+    with pytest.raises(ValueError, match="model.rotation_term"):
+        PnPStage(head=DGPnP(), objects=objects, rotation_term=-1.0)
+
+
+def test_per_step_schedule_reaches_its_floor():
+    p = torch.nn.Parameter(torch.zeros(1))
+    opt = torch.optim.SGD([p], lr=2e-3)
+    sched = warmup_cosine(opt, total_steps=100, warmup=0.05, floor=0.01)
+    lrs = []
+    for _ in range(100):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
+    assert lrs[0] == pytest.approx(2e-3 / 5) and max(lrs) == pytest.approx(2e-3)
+    assert opt.param_groups[0]["lr"] == pytest.approx(2e-5)  # 1 % of the base after the last step
+    assert all(a >= b for a, b in zip(lrs[5:], lrs[6:]))  # monotone after the warm-up
+
+
+def test_every_learned_head_config_composes_with_the_recipe_and_the_paper_set():
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        for name in ("dgpnp", "pointnet", "patch"):
+            cfg = compose("train", overrides=["experiment=sphere", f"pnp={name}", "pnp.rot6d=cols"])
+            head = instantiate(cfg.pnp)
+            assert (head.robust_init, head.rot6d, head.rot_init, head.translation) == ("meanshift", "cols", "affine", "lsq")
+        cfg = compose("train", overrides=["experiment=sphere", "pnp=dgpnp_paper"])
+        paper = instantiate(cfg.pnp)
+        assert (paper.robust_init, paper.rot6d, paper.rot_init, paper.translation, paper.graph_points) == ("none", "cols", "none", "site", None)
+        cfg = compose("train", overrides=["experiment=sphere"])
+        assert cfg.model.scheduler_interval == "step" and cfg.model.rotation_term == 1.0
