@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from collections import defaultdict
 from pathlib import Path
 
@@ -86,6 +87,27 @@ def _object_models(root: Path, models_dir: str, obj_ids: list[int], symmetric: s
     return objects
 
 
+class _StageClock:
+    """Seconds per stage into ``out`` (a no-op when ``out`` is None)."""
+
+    def __init__(self, out: dict[str, float] | None) -> None:
+        self.out, self.t = out, time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        if self.out is not None:
+            self.out[stage] = self.out.get(stage, 0.0) + now - self.t
+        self.t = now
+
+
+def _progress(items: list, show: bool, what: str):
+    if not show:
+        return items
+    from rich.progress import track
+
+    return track(items, description=what, transient=True)
+
+
 def evaluate_bop_results(
     root: str | Path,
     results: str | Path,
@@ -93,8 +115,15 @@ def evaluate_bop_results(
     targets: str | Path | None = None,
     split: str | None = None,
     models_dir: str = "models_eval",
+    progress: bool = False,
+    timings: dict[str, float] | None = None,
 ) -> dict:
-    """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets"}``."""
+    """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets"}``.
+
+    ``progress`` shows a progress bar over the targets; ``timings``, if given, receives the
+    seconds spent per stage (targets, results, models, gt, matching + errors, summary).
+    """
+    clock = _StageClock(timings)
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"--root {root}: not a directory (expected a BOP dataset with models_eval/ and {split or 'test'}/)")
@@ -102,18 +131,22 @@ def evaluate_bop_results(
     split = split or ds.test_split
     tgt_path = Path(targets) if targets else root / "test_targets_bop19.json"
     tgts = load_targets(tgt_path, root, split)
+    clock.lap("targets")
     estimates: dict[tuple[int, int, int], list[bop_io.BOPResult]] = defaultdict(list)
     for r in bop_io.load_bop_results(results):
         estimates[(r.scene_id, r.im_id, r.obj_id)].append(r)
+    clock.lap("results")
     obj_ids = sorted({t["obj_id"] for t in tgts})
     objects = _object_models(root, models_dir, obj_ids, set(ds.symmetric), ds.names)
     metric = PoseMetrics(objects)
+    clock.lap("models")
     scenes: dict[int, tuple[dict, dict]] = {}
-    for t in tgts:
+    for sid in sorted({t["scene_id"] for t in tgts}):
+        sdir = root / split / f"{sid:06d}"
+        scenes[sid] = (bop_io.load_scene_gt(sdir / "scene_gt.json"), bop_io.load_scene_camera(sdir / "scene_camera.json"))
+    clock.lap("gt")
+    for t in _progress(tgts, progress, "evaluating targets"):
         sid, iid, oid, count = t["scene_id"], t["im_id"], t["obj_id"], t["inst_count"]
-        if sid not in scenes:
-            sdir = root / split / f"{sid:06d}"
-            scenes[sid] = (bop_io.load_scene_gt(sdir / "scene_gt.json"), bop_io.load_scene_camera(sdir / "scene_camera.json"))
         scene_gt, scene_cam = scenes[sid]
         if iid not in scene_gt or iid not in scene_cam:
             raise bop_io.BOPFormatError(f"{root / split / f'{sid:06d}'}: image {iid} of the targets is not in scene_gt.json/scene_camera.json")
@@ -132,7 +165,10 @@ def evaluate_bop_results(
         for k, e in enumerate(ests):
             R_e = torch.as_tensor(e.R, dtype=torch.float64)[None].expand(len(free), 3, 3)
             t_e = torch.as_tensor(e.t, dtype=torch.float64)[None].expand(len(free), 3)
-            err = (adi if o.symmetric else add)(R_e, t_e, R_gt[free], t_gt[free], o.points)
+            if o.symmetric:
+                err = adi(R_e, t_e, R_gt[free], t_gt[free], o.points, index=metric.point_index(oid))
+            else:
+                err = add(R_e, t_e, R_gt[free], t_gt[free], o.points)
             j = free.pop(int(err.argmin()))
             gt_rows.append(j)
             R_pred[k], t_pred[k], valid[k] = R_e[0], t_e[0], True
@@ -140,7 +176,9 @@ def evaluate_bop_results(
         gt_rows += free[: count - len(ests)]
         rows = torch.as_tensor(gt_rows)
         metric.update(torch.full((count,), oid), R_pred, t_pred, R_gt[rows], t_gt[rows], K.expand(count, 3, 3), valid)
+    clock.lap("matching + errors")
     out = metric.compute()
+    clock.lap("summary")
     return {
         "per_object": out["per_object"],
         "mean": out["mean"],
@@ -184,9 +222,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--targets", default=None, help="targets JSON or keyframe list (default ROOT/test_targets_bop19.json)")
     p.add_argument("--split", default=None, help="test split folder (default: test)")
     p.add_argument("--models-dir", default="models_eval")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     a = p.parse_args(argv)
     try:
-        summary = evaluate_bop_results(a.root, a.results, a.dataset, a.targets, a.split, a.models_dir)
+        summary = evaluate_bop_results(a.root, a.results, a.dataset, a.targets, a.split, a.models_dir, progress=not a.no_progress)
     except (bop_io.BOPFormatError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -9,7 +9,7 @@ import torch.multiprocessing as mp
 from scipy.spatial import cKDTree
 
 from dgecn.geometry import axis_angle_to_matrix, symmetry_transforms
-from dgecn.metrics import PoseMetrics, add, adi, auc_thresholds, auc_vocap, proj, proj_sym, summarize_pose_errors
+from dgecn.metrics import PointIndex, PoseMetrics, add, adi, auc_thresholds, auc_vocap, proj, proj_sym, summarize_pose_errors
 from dgecn.objects import ObjectModel
 
 from .conftest import random_rotations
@@ -64,6 +64,21 @@ def test_adi_chunking_gives_the_same_result(poses):
     full = adi(*poses)
     tiny_chunks = adi(*poses, max_elements=1000)
     assert torch.allclose(full, tiny_chunks)
+
+
+def test_adi_kdtree_path_equals_the_brute_force_path():
+    g = torch.Generator().manual_seed(5)
+    n = 40
+    R_gt, R_pred = random_rotations(n, 3), random_rotations(n, 4)
+    t_gt = torch.rand(n, 3, generator=g, dtype=torch.float64) + torch.tensor([0, 0, 1.0], dtype=torch.float64)
+    t_pred = t_gt + 0.05 * torch.randn(n, 3, generator=g, dtype=torch.float64)
+    pts = torch.rand(2000, 3, generator=g, dtype=torch.float64) * 0.2 - 0.1
+    brute = adi(R_pred, t_pred, R_gt, t_gt, pts)
+    fast = adi(R_pred, t_pred, R_gt, t_gt, pts, index=PointIndex(pts))
+    assert (fast - brute).abs().max() < 1e-9  # metres
+    # and on near-exact poses, where nearest neighbours are ambiguous
+    close = adi(R_gt, t_gt + 1e-6, R_gt, t_gt, pts, index=PointIndex(pts))
+    assert (close - adi(R_gt, t_gt + 1e-6, R_gt, t_gt, pts)).abs().max() < 1e-9
 
 
 def test_adi_is_zero_for_a_symmetric_pose():

@@ -2,6 +2,7 @@
 
 from .functional import (
     RECALL_KEYS,
+    PointIndex,
     add,
     adi,
     auc_thresholds,
@@ -14,6 +15,7 @@ from .pose_metrics import PoseMetrics
 
 __all__ = [
     "RECALL_KEYS",
+    "PointIndex",
     "PoseMetrics",
     "add",
     "adi",

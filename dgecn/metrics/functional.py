@@ -15,6 +15,7 @@ from ..geometry import project, transform
 __all__ = [
     "add",
     "adi",
+    "PointIndex",
     "proj",
     "proj_sym",
     "auc_vocap",
@@ -38,6 +39,26 @@ def add(R_pred: torch.Tensor, t_pred: torch.Tensor, R_gt: torch.Tensor, t_gt: to
     return (transform(points, R_pred, t_pred) - transform(points, R_gt, t_gt)).norm(dim=-1).mean(-1)
 
 
+class PointIndex:
+    """A KD-tree (``scipy.spatial.cKDTree``) on one object's model points, built once and
+    reused for every ADD-S of that object (the BOP toolkit builds one per estimate).
+
+    ``points``: ``(N, 3)`` metres. The tree is float64 on the CPU whatever the tensor's device.
+    """
+
+    def __init__(self, points: torch.Tensor) -> None:
+        from scipy.spatial import cKDTree
+
+        self.points = points
+        self.tree = cKDTree(points.detach().double().cpu().numpy())
+
+    def nearest(self, queries: torch.Tensor) -> torch.Tensor:
+        """``(..., 3)`` metres -> ``(...,)`` distance to the nearest model point, float64."""
+        q = queries.detach().double().cpu().numpy().reshape(-1, 3)
+        d, _ = self.tree.query(q, k=1)
+        return torch.as_tensor(d, dtype=torch.float64).reshape(queries.shape[:-1]).to(queries.device)
+
+
 def adi(
     R_pred: torch.Tensor,
     t_pred: torch.Tensor,
@@ -45,15 +66,29 @@ def adi(
     t_gt: torch.Tensor,
     points: torch.Tensor,
     max_elements: int = 1 << 24,
+    index: PointIndex | None = None,
 ) -> torch.Tensor:
     """ADI / ADD-S: mean over GT-posed points of the distance to the nearest predicted-posed point.
 
-    Computed in chunks of GT points so that at most ``max_elements`` distances are held at
-    once (a 10k-point model at batch 64 stays within a few hundred MB).
+    Two paths with the same values (to rounding, < 1e-12 m):
+
+    * ``index`` given (a ``PointIndex`` of ``points``, the evaluation path): the GT-posed points
+      are mapped into the predicted pose's model frame, ``R_pred^T (R_gt p + t_gt - t_pred)``
+      (distances are rigid-invariant), and their nearest model points are found in the
+      object's KD-tree: ``O(N log N)`` per instance instead of ``O(N^2)``.
+    * otherwise brute-force distances in chunks of GT points, at most ``max_elements`` held at
+      once: the device-friendly path for training-time metrics on small point sets.
+
+    Args:
+        points: ``(N, 3)`` model points (``(*, N, 3)`` only without ``index``), metres.
 
     Returns:
         ``(*,)`` metres.
     """
+    if index is not None:
+        p_gt = transform(points, R_gt, t_gt)  # (*, N, 3)
+        q = ((p_gt - t_pred[..., None, :]) @ R_pred)  # R_pred^T (p - t_pred), as row vectors
+        return index.nearest(q).mean(-1).to(p_gt.dtype)
     p_pred = transform(points, R_pred, t_pred)  # (*, N, 3)
     p_gt = transform(points, R_gt, t_gt)
     batch = p_gt.shape[:-2]
@@ -114,20 +149,15 @@ def proj_sym(
         ``(B,)`` pixels.
     """
     S, N = sym_R.shape[0], points.shape[0]
+    uv_pred = project(transform(points, R_pred, t_pred), K)  # (B, N, 2), the same for every symmetry
+    sym_points = points @ sym_R.transpose(1, 2) + sym_t[:, None]  # (S, N, 3): S_R p + S_t
     chunk = max(1, max_elements // max(1, S * N))
     out = []
     for s in range(0, R_gt.shape[0], chunk):
         sl = slice(s, s + chunk)
-        R_gt_s = R_gt[sl, None] @ sym_R[None]  # (b, S, 3, 3)
-        t_gt_s = (R_gt[sl, None] @ sym_t[None, ..., None])[..., 0] + t_gt[sl, None]
-        e = proj(
-            R_pred[sl, None].expand(-1, S, -1, -1),
-            t_pred[sl, None].expand(-1, S, -1),
-            R_gt_s,
-            t_gt_s,
-            K[sl, None].expand(-1, S, -1, -1),
-            points,
-        )
+        cam = torch.einsum("bij,snj->bsni", R_gt[sl], sym_points) + t_gt[sl, None, None]  # (b, S, N, 3)
+        uv_gt = project(cam, K[sl, None])
+        e = (uv_pred[sl, None] - uv_gt).norm(dim=-1).mean(-1)  # (b, S)
         out.append(e.min(dim=-1).values)
     return torch.cat(out) if out else R_gt.new_zeros(0)
 

@@ -9,7 +9,7 @@ from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
 from ..objects import ObjectModel
-from .functional import add, adi, proj, proj_sym, summarize_pose_errors
+from .functional import PointIndex, add, adi, proj, proj_sym, summarize_pose_errors
 
 __all__ = ["PoseMetrics"]
 
@@ -35,6 +35,7 @@ class PoseMetrics(Metric):
             raise ValueError("PoseMetrics needs at least one object")
         self.objects = dict(objects)
         self.auc_max_threshold = auc_max_threshold
+        self._indices: dict[int, PointIndex] = {}
         for name in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep"):
             self.add_state(name, default=[], dist_reduce_fx="cat")
 
@@ -64,7 +65,7 @@ class PoseMetrics(Metric):
             pts = o.points.to(R_pred.device, torch.float64)
             args = [x[m].double() for x in (R_pred, t_pred, R_gt, t_gt)]
             e_add[m] = add(*args, pts)
-            e_adi[m] = adi(*args, pts)
+            e_adi[m] = adi(*args, pts, index=self.point_index(oid) if pts.device.type == "cpu" else None)
             e_ad[m] = e_adi[m] if o.symmetric else e_add[m]
             if o.symmetric:
                 e_rep[m] = proj_sym(*args, K[m].double(), pts, o.sym_R.to(pts), o.sym_t.to(pts))
@@ -75,6 +76,12 @@ class PoseMetrics(Metric):
         self.err_adi.append(e_adi)
         self.err_ad.append(e_ad)
         self.err_rep.append(e_rep)
+
+    def point_index(self, obj_id: int) -> PointIndex:
+        """The KD-tree of an object's model points (built on first use, then reused)."""
+        if obj_id not in self._indices:
+            self._indices[obj_id] = PointIndex(self.objects[obj_id].points.double())
+        return self._indices[obj_id]
 
     def errors(self) -> dict[str, torch.Tensor]:
         """The accumulated per-instance errors, concatenated (synced under DDP in ``compute``)."""
