@@ -577,6 +577,7 @@ class BOPDataModule(LightningDataModule):
             self.root, obj_ids, symmetric, {int(k): v for k, v in (names or {}).items()}, num_keypoints, num_regions
         )
         self.objects = self.registry.objects
+        self.image_width = bop_io.dataset_image_width(self.root)
         self.train_splits, self.val_split, self.test_split = list(train_splits), val_split, test_split
         self.targets, self.keyframes = targets, keyframes
         self.depth_range = tuple(float(x) for x in depth_range)

@@ -189,6 +189,18 @@ def save_scene_gt_info(path: str | Path, scene_gt_info: dict[int, list[dict]]) -
 
 
 # ------------------------------------------------------------------------- scene_camera
+def dataset_image_width(root: str | Path, default: float = 640.0) -> float:
+    """The image width in pixels from ``root/camera.json`` (BOP's dataset camera), else
+    ``default`` (640, LM-O's and YCB-V's). Scales the MSPD thresholds."""
+    path = Path(root) / "camera.json"
+    if not path.is_file():
+        return float(default)
+    cam = load_json(path, keys_to_int=False)
+    if not isinstance(cam, dict) or not isinstance(cam.get("width", default), (int, float)) or cam.get("width", default) <= 0:
+        raise _err(path, f"'width' must be a positive number of pixels, got {cam.get('width') if isinstance(cam, dict) else cam!r}")
+    return float(cam.get("width", default))
+
+
 def load_scene_camera(path: str | Path) -> dict[int, dict]:
     """``scene_camera.json`` -> ``{im_id: {"K": (3,3), "depth_scale": float, optional "R_w2c": (3,3),
     "t_w2c": (3,) metres}}``. ``depth_scale`` stays as in BOP: millimetres per stored unit."""

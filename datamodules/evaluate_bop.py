@@ -30,6 +30,7 @@ import torch
 
 from dgecn.geometry import symmetry_transforms
 from dgecn.metrics import RECALL_KEYS, PoseMetrics, add, adi
+from dgecn.metrics.bop19 import match_counts, mspd, mspd_thresholds, mssd, mssd_thresholds
 from dgecn.objects import ObjectModel
 
 from . import bop_io
@@ -100,6 +101,22 @@ class _StageClock:
         self.t = now
 
 
+def _add_bop19_recalls(summary: dict, hits: dict[int, dict[str, np.ndarray]], n: dict[int, int]) -> None:
+    """``ar_mssd``, ``ar_mspd`` and ``ar`` in percent per object, and pooled over all targets
+    in ``mean`` (BOP's dataset score)."""
+    tot = {"mssd": 0.0, "mspd": 0.0}
+    for oid, h in hits.items():
+        row = summary["per_object"].setdefault(str(oid), {})
+        for k in ("mssd", "mspd"):
+            row[f"ar_{k}"] = 100.0 * float(h[k].mean()) / n[oid] if n[oid] else 0.0
+            tot[k] += float(h[k].mean())
+        row["ar"] = (row["ar_mssd"] + row["ar_mspd"]) / 2
+    total = sum(n.values())
+    if total:
+        summary["mean"]["ar_mssd"], summary["mean"]["ar_mspd"] = 100.0 * tot["mssd"] / total, 100.0 * tot["mspd"] / total
+        summary["mean"]["ar"] = (summary["mean"]["ar_mssd"] + summary["mean"]["ar_mspd"]) / 2
+
+
 def _progress(items: list, show: bool, what: str):
     if not show:
         return items
@@ -138,7 +155,11 @@ def evaluate_bop_results(
     clock.lap("results")
     obj_ids = sorted({t["obj_id"] for t in tgts})
     objects = _object_models(root, models_dir, obj_ids, set(ds.symmetric), ds.names)
-    metric = PoseMetrics(objects)
+    image_width = bop_io.dataset_image_width(root)
+    metric = PoseMetrics(objects, image_width=image_width, bop19=False)  # the BOP19 recalls need BOP's own matching, below
+    th_mspd = mspd_thresholds(image_width)
+    bop_hits: dict[int, dict[str, np.ndarray]] = {}
+    bop_n: dict[int, int] = defaultdict(int)
     clock.lap("models")
     scenes: dict[int, tuple[dict, dict]] = {}
     for sid in sorted({t["scene_id"] for t in tgts}):
@@ -172,12 +193,27 @@ def evaluate_bop_results(
             j = free.pop(int(err.argmin()))
             gt_rows.append(j)
             R_pred[k], t_pred[k], valid[k] = R_e[0], t_e[0], True
+        # BOP 2019: MSSD / MSPD of every kept estimate against every GT instance, matched
+        # greedily per threshold
+        hits = bop_hits.setdefault(oid, {"mssd": np.zeros(len(th_mspd)), "mspd": np.zeros(len(th_mspd))})
+        bop_n[oid] += count
+        if ests:
+            E, G = len(ests), len(gts)
+            R_all = torch.as_tensor(np.stack([e.R for e in ests]), dtype=torch.float64).repeat_interleave(G, 0)
+            t_all = torch.as_tensor(np.stack([e.t for e in ests]), dtype=torch.float64).repeat_interleave(G, 0)
+            R_g, t_g = R_gt.repeat(E, 1, 1), t_gt.repeat(E, 1)
+            sym = (o.sym_R.double(), o.sym_t.double())
+            e_mssd = mssd(R_all, t_all, R_g, t_g, o.points, *sym).view(E, G).numpy()
+            e_mspd = mspd(R_all, t_all, R_g, t_g, K.expand(E * G, 3, 3), o.points, *sym).view(E, G).numpy()
+            hits["mssd"] += match_counts(e_mssd, mssd_thresholds(o.diameter))
+            hits["mspd"] += match_counts(e_mspd, th_mspd)
         # GT instances without an estimate: failures
         gt_rows += free[: count - len(ests)]
         rows = torch.as_tensor(gt_rows)
         metric.update(torch.full((count,), oid), R_pred, t_pred, R_gt[rows], t_gt[rows], K.expand(count, 3, 3), valid)
     clock.lap("matching + errors")
     out = metric.compute()
+    _add_bop19_recalls(out, bop_hits, bop_n)
     clock.lap("summary")
     return {
         "per_object": out["per_object"],
@@ -195,6 +231,9 @@ _ROW_NAMES = {
     "rep_5px": "REP@5px",
     "auc_adds": "AUC ADD-S",
     "auc_ad": "AUC ADD(-S)",
+    "ar_mssd": "AR_MSSD (BOP19)",
+    "ar_mspd": "AR_MSPD (BOP19)",
+    "ar": "AR (MSSD, MSPD)",
     "n": "instances",
 }
 
@@ -206,8 +245,9 @@ def format_table(summary: dict) -> str:
     names = summary.get("names", {})
     header = ["Metric"] + [names.get(o, o) + (" (s)" if o in sym else "") for o in oids] + ["Mean"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for key in RECALL_KEYS:
-        vals = [summary["per_object"][o][key] for o in oids] + [summary["mean"].get(key, float("nan"))]
+    keys = [k for k in RECALL_KEYS if k != "n"] + [k for k in ("ar_mssd", "ar_mspd", "ar") if k in summary["mean"]] + ["n"]
+    for key in keys:
+        vals = [summary["per_object"][o].get(key, float("nan")) for o in oids] + [summary["mean"].get(key, float("nan"))]
         cells = [str(int(v)) if key == "n" else f"{v:.1f}" for v in vals]
         lines.append("| " + " | ".join([_ROW_NAMES[key]] + cells) + " |")
     return "\n".join(lines) + "\n"

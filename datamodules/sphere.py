@@ -311,6 +311,7 @@ class SphereDataModule(LightningDataModule):
         if num_hypotheses < 4:
             raise ValueError(f"data.num_hypotheses (M) must be >= 4, got {num_hypotheses}")
         self.camera = SphereCamera(*image_size, focal=focal)
+        self.image_width = float(image_size[0])
         self.test_conditions = [{"sigma": s, "outlier_ratio": r} for r in ratios for s in sigmas]
         self.num_train, self.num_val, self.num_test = int(num_train), int(num_val), int(num_test)
         self.train_range = ((0.0, float(train_sigma_max)), (0.0, float(train_outlier_max)))

@@ -47,7 +47,7 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     datamodule = instantiate(cfg.data)
     log.info("model <%s>", cfg.model._target_)
     # the objects are passed to the partial, not to instantiate: Hydra would turn them into configs
-    model = instantiate(cfg.model, _partial_=True)(objects=datamodule.objects)
+    model = instantiate(cfg.model, _partial_=True)(objects=datamodule.objects, image_width=getattr(datamodule, "image_width", 640.0))
     load_backbone_weights(model)
     load_init_from(model)
     trainer = instantiate(cfg.trainer, callbacks=_instantiate_group(cfg.get("callbacks")), logger=_instantiate_group(cfg.get("logger")) or False)

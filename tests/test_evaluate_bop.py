@@ -37,13 +37,28 @@ def test_evaluate_bop_matching_symmetry_and_missing(tmp_path):
     assert out["symmetric"] == [10]
 
 
+def test_evaluate_bop_bop19_average_recalls(tmp_path):
+    meta = make_tiny_bop(tmp_path)
+    write_results(tmp_path / "res.csv", meta["gt"])
+    out = evaluate_bop_results(tmp_path, tmp_path / "res.csv", "lmo")
+    o1, o10 = out["per_object"]["1"], out["per_object"]["10"]
+    # object 1: exact in image 0 (every threshold); 5 cm off at z = 0.7 m in image 1: MSSD
+    # 0.05 m > 0.5 d fails every MSSD threshold, MSPD 600 x 0.05 / 0.7 = 42.9 px passes 45 and 50
+    assert o1["ar_mssd"] == pytest.approx(50.0) and o1["ar_mspd"] == pytest.approx(60.0)
+    assert o1["ar"] == pytest.approx(55.0)
+    # object 10: rotated about its continuous symmetry axis (correct), and one missing
+    assert o10["ar_mssd"] == pytest.approx(50.0) and o10["ar_mspd"] == pytest.approx(50.0)
+    # the dataset score pools the four targets
+    assert out["mean"]["ar_mssd"] == pytest.approx(50.0) and out["mean"]["ar_mspd"] == pytest.approx(55.0)
+
+
 def test_evaluate_bop_cli_writes_metrics_and_table(tmp_path, capsys):
     meta = make_tiny_bop(tmp_path)
     write_results(tmp_path / "res.csv", meta["gt"])
     assert main(["--root", str(tmp_path), "--results", str(tmp_path / "res.csv"), "--dataset", "lmo", "--out", str(tmp_path / "ev")]) == 0
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert set(metrics) == {"per_object", "mean"}
-    assert set(metrics["mean"]) == {"ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n"}
+    assert set(metrics["mean"]) == {"ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n", "ar_mssd", "ar_mspd", "ar"}
     table = (tmp_path / "ev" / "table.md").read_text()
     assert table.splitlines()[0] == "| Metric | ape | eggbox (s) | Mean |"
     assert "| ADD(-S) 0.1d | 50.0 | 50.0 | 50.0 |" in table

@@ -9,13 +9,14 @@ from torchmetrics import Metric
 from torchmetrics.utilities import dim_zero_cat
 
 from ..objects import ObjectModel
+from .bop19 import mspd, mspd_thresholds, mssd, mssd_thresholds, recall_at
 from .functional import PointIndex, add, adi, proj, proj_sym, summarize_pose_errors
 
 __all__ = ["PoseMetrics"]
 
 
 class PoseMetrics(Metric):
-    """Accumulates ADD, ADD-S, ADD(-S) and REP per GT instance, with the object id.
+    """Accumulates ADD, ADD-S, ADD(-S), REP, MSSD and MSPD per GT instance, with the object id.
 
     ``update`` takes one row per ground-truth instance; a GT instance with no prediction is
     passed with ``valid=False`` and counts as a failure (infinite errors). States are
@@ -24,19 +25,31 @@ class PoseMetrics(Metric):
 
     ``compute`` returns ``summarize_pose_errors``'s dict (recalls in percent, per object and the
     mean over objects) plus ``"add_mean"``: the mean plain ADD in metres over valid estimates,
-    and ``"n_invalid"``.
+    and ``"n_invalid"``. With ``bop19=True`` (the default) the BOP 2019 average recalls are
+    added in percent (``bop19.py``): ``ar_mssd``, ``ar_mspd`` and their mean ``ar`` per object;
+    in ``mean`` they pool the instances of all objects, as BOP scores a dataset. Each row is its
+    own match here (one estimate per GT instance); ``evaluate_bop`` does BOP's greedy matching.
+
+    Args:
+        objects: ``obj_id -> ObjectModel`` (their symmetries are used by MSSD/MSPD).
+        auc_max_threshold: metres, the ADD(-S) AUC's upper bound.
+        image_width: pixels, scales the MSPD thresholds (BOP: ``5..50 x width / 640``).
+        bop19: compute MSSD/MSPD (their cost grows with the continuous symmetries' samples).
     """
 
     full_state_update = False
 
-    def __init__(self, objects: Mapping[int, ObjectModel], auc_max_threshold: float = 0.1, **kwargs) -> None:
+    def __init__(
+        self, objects: Mapping[int, ObjectModel], auc_max_threshold: float = 0.1, image_width: float = 640.0, bop19: bool = True, **kwargs
+    ) -> None:
         super().__init__(**kwargs)
         if not objects:
             raise ValueError("PoseMetrics needs at least one object")
         self.objects = dict(objects)
         self.auc_max_threshold = auc_max_threshold
         self._indices: dict[int, PointIndex] = {}
-        for name in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep"):
+        self.image_width, self.bop19 = float(image_width), bop19
+        for name in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep", "err_mssd", "err_mspd"):
             self.add_state(name, default=[], dist_reduce_fx="cat")
 
     def update(
@@ -54,7 +67,7 @@ class PoseMetrics(Metric):
         if valid is None:
             valid = torch.ones(B, dtype=torch.bool, device=obj_id.device)
         e_add = torch.full((B,), float("inf"), dtype=torch.float64, device=obj_id.device)
-        e_adi, e_ad, e_rep = e_add.clone(), e_add.clone(), e_add.clone()
+        e_adi, e_ad, e_rep, e_mssd, e_mspd = (e_add.clone() for _ in range(5))
         for oid in obj_id.unique().tolist():
             if oid not in self.objects:
                 raise KeyError(f"PoseMetrics: object id {oid} is not among the known objects {sorted(self.objects)}")
@@ -71,11 +84,17 @@ class PoseMetrics(Metric):
                 e_rep[m] = proj_sym(*args, K[m].double(), pts, o.sym_R.to(pts), o.sym_t.to(pts))
             else:
                 e_rep[m] = proj(*args, K[m].double(), pts)
+            if self.bop19:
+                sym = (o.sym_R.to(pts), o.sym_t.to(pts))
+                e_mssd[m] = mssd(*args, pts, *sym)
+                e_mspd[m] = mspd(*args, K[m].double(), pts, *sym)
         self.obj_id.append(obj_id.long())
         self.err_add.append(e_add)
         self.err_adi.append(e_adi)
         self.err_ad.append(e_ad)
         self.err_rep.append(e_rep)
+        self.err_mssd.append(e_mssd)
+        self.err_mspd.append(e_mspd)
 
     def point_index(self, obj_id: int) -> PointIndex:
         """The KD-tree of an object's model points (built on first use, then reused)."""
@@ -86,7 +105,7 @@ class PoseMetrics(Metric):
     def errors(self) -> dict[str, torch.Tensor]:
         """The accumulated per-instance errors, concatenated (synced under DDP in ``compute``)."""
         out = {}
-        for k in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep"):
+        for k in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep", "err_mssd", "err_mspd"):
             state = getattr(self, k)  # a list before sync, one tensor after it
             if isinstance(state, list):
                 state = dim_zero_cat(state) if state else torch.empty(0, dtype=torch.long if k == "obj_id" else torch.float64)
@@ -103,7 +122,29 @@ class PoseMetrics(Metric):
             {k: o.diameter for k, o in self.objects.items()},
             self.auc_max_threshold,
         )
+        if self.bop19:
+            add_average_recalls(out, e["obj_id"], e["err_mssd"], e["err_mspd"], self.objects, self.image_width)
         finite = torch.isfinite(e["err_add"])
         out["add_mean"] = float(e["err_add"][finite].mean()) if finite.any() else float("nan")
         out["n_invalid"] = int((~finite).sum())
         return out
+
+
+def add_average_recalls(
+    summary: dict, obj_id: torch.Tensor, err_mssd: torch.Tensor, err_mspd: torch.Tensor, objects: Mapping[int, ObjectModel], image_width: float
+) -> None:
+    """Add ``ar_mssd``, ``ar_mspd``, ``ar`` (percent) to ``summary``'s objects and its pooled mean."""
+    ids = obj_id.detach().long().cpu()
+    hits_mssd, hits_mspd, n = 0.0, 0.0, 0
+    th_mspd = mspd_thresholds(image_width)
+    for key, row in summary["per_object"].items():
+        m = ids == int(key)
+        r_mssd = recall_at(err_mssd[m], mssd_thresholds(objects[int(key)].diameter))
+        r_mspd = recall_at(err_mspd[m], th_mspd)
+        row["ar_mssd"], row["ar_mspd"] = 100.0 * float(r_mssd.mean()), 100.0 * float(r_mspd.mean())
+        row["ar"] = (row["ar_mssd"] + row["ar_mspd"]) / 2
+        k = int(m.sum())
+        hits_mssd, hits_mspd, n = hits_mssd + row["ar_mssd"] * k, hits_mspd + row["ar_mspd"] * k, n + k
+    if n:
+        summary["mean"]["ar_mssd"], summary["mean"]["ar_mspd"] = hits_mssd / n, hits_mspd / n
+        summary["mean"]["ar"] = (summary["mean"]["ar_mssd"] + summary["mean"]["ar_mspd"]) / 2

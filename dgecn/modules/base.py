@@ -99,6 +99,8 @@ class PoseModule(LightningModule, abc.ABC):
             initialisation the gradient of L_p is dominated by the translation (8-45x the
             rotation part on the sphere benchmark); the term gives the rotation its own signal
             and steadied training across seeds. 0 = the paper's L_p alone.
+        image_width: pixels, the images' width (``dgecn.run.build`` passes the datamodule's):
+            scales the BOP MSPD thresholds of the metrics.
         max_skipped_steps: a run whose loss is non-finite this many steps in a row stops with
             ``FloatingPointError`` (a single bad step is skipped and counted).
         init_from: ``{depth | extractor | head: checkpoint path}``: read by ``dgecn.run.build``
@@ -115,6 +117,7 @@ class PoseModule(LightningModule, abc.ABC):
         loss_num_points: int = 500,
         symmetric_loss: bool = True,
         rotation_term: float = 0.0,
+        image_width: float = 640.0,
         max_skipped_steps: int = 20,
         init_from: Mapping[str, str | None] | None = None,
         freeze: list[str] | tuple[str, ...] = (),
@@ -137,7 +140,8 @@ class PoseModule(LightningModule, abc.ABC):
         self.max_skipped_steps = max_skipped_steps
         self.skipped_steps = 0
         self._skipped_in_a_row = 0
-        self.val_metrics = PoseMetrics(self.objects)
+        self.image_width = float(image_width)
+        self.val_metrics = PoseMetrics(self.objects, image_width=self.image_width)
         self.test_metrics = nn.ModuleList()
         self.test_conditions: list[dict] = []
         self.test_summary: dict = {}
@@ -240,7 +244,7 @@ class PoseModule(LightningModule, abc.ABC):
         dm = getattr(self.trainer, "datamodule", None)
         conditions = list(getattr(dm, "test_conditions", None) or [{}])
         self.test_conditions = conditions
-        self.test_metrics = nn.ModuleList([PoseMetrics(self.objects) for _ in conditions]).to(self.device)
+        self.test_metrics = nn.ModuleList([PoseMetrics(self.objects, image_width=self.image_width) for _ in conditions]).to(self.device)
         self.test_results = []
 
     def test_step(self, batch: dict, batch_idx: int, dataloader_idx: int = 0) -> None:
