@@ -17,7 +17,7 @@ metres) is not used.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -235,6 +235,8 @@ class BOPDataset(Dataset):
         xyz_maps: str = "auto",
         detections: dict | None = None,
         seed: int = 0,
+        scene_ids: Collection[int] | None = None,
+        exclude_scene_ids: Collection[int] = (),
     ) -> None:
         self.root = Path(root)
         self.detections = detections
@@ -247,7 +249,11 @@ class BOPDataset(Dataset):
         self.scale_jitter, self.shift_jitter = scale_jitter, shift_jitter
         self.num_neighbours, self.neighbour_window = int(num_neighbours), int(neighbour_window)
         self.min_visib_fract, self.augment, self.xyz_maps, self.seed = float(min_visib_fract), augment, xyz_maps, int(seed)
-        self.scenes = [s for split in splits for s in scan_split(self.root, split)]
+        keep = None if scene_ids is None else {int(i) for i in scene_ids}
+        drop = {int(i) for i in exclude_scene_ids}
+        self.scenes = [
+            s for split in splits for s in scan_split(self.root, split) if (keep is None or s.scene_id in keep) and s.scene_id not in drop
+        ]
         want = None if targets is None else {(int(a), int(b)) for a, b in targets}
         self.items: list[tuple[int, int]] = []  # (scene index, im_id)
         self.skipped_instances = 0
@@ -516,7 +522,10 @@ class BOPDataModule(LightningDataModule):
     Args:
         dataset: a name for logs and tables (``lmo``, ``ycbv``, ``synth``, ...).
         root: dataset root; for ``synth`` ``null`` = generated on first use under ``cache_dir``.
-        train_splits, val_split, test_split: split folders.
+        train_splits, val_split, test_split: split folders. ``val_split: holdout`` validates on
+            the last ``val_holdout_scenes`` scenes of the first training split, which training
+            then never sees (model selection never sees the test split).
+        val_holdout_scenes: scenes held out by ``val_split: holdout``.
         targets: test targets file relative to the root (BOP ``test_targets_bop19.json``) or
             ``null`` (every annotated image of the test split).
         keyframes: alternative: a keyframe list file (``SCENE/IMAGE`` lines).
@@ -536,8 +545,9 @@ class BOPDataModule(LightningDataModule):
         dataset: str = "synth",
         root: str | None = None,
         train_splits: Sequence[str] = ("train_pbr",),
-        val_split: str | None = "test",
+        val_split: str | None = "val",
         test_split: str = "test",
+        val_holdout_scenes: int = 2,
         targets: str | None = "test_targets_bop19.json",
         keyframes: str | None = None,
         obj_ids: Sequence[int] | None = None,
@@ -579,6 +589,11 @@ class BOPDataModule(LightningDataModule):
         self.objects = self.registry.objects
         self.image_width = bop_io.dataset_image_width(self.root)
         self.train_splits, self.val_split, self.test_split = list(train_splits), val_split, test_split
+        if val_split == test_split:
+            log.warning("data.val_split=%s is the test split: model selection sees the test images", val_split)
+        if val_split == "holdout" and int(val_holdout_scenes) < 1:
+            raise ValueError(f"data.val_holdout_scenes must be >= 1 with data.val_split=holdout, got {val_holdout_scenes}")
+        self.val_holdout_scenes = int(val_holdout_scenes)
         self.targets, self.keyframes = targets, keyframes
         self.depth_range = tuple(float(x) for x in depth_range)
         self.augment = Augment(**augment) if augment else None
@@ -606,12 +621,34 @@ class BOPDataModule(LightningDataModule):
             return sorted({(t["scene_id"], t["im_id"]) for t in bop_io.load_test_targets(path)})
         return None
 
+    def holdout_scene_ids(self) -> list[int]:
+        """The last ``val_holdout_scenes`` scene ids of the first training split."""
+        ids = sorted(sc.scene_id for sc in scan_split(self.root, self.train_splits[0]))
+        if len(ids) <= self.val_holdout_scenes:
+            raise ValueError(
+                f"data.val_split=holdout: {self.root / self.train_splits[0]} has {len(ids)} scenes, "
+                f"too few to hold out data.val_holdout_scenes={self.val_holdout_scenes} and still train"
+            )
+        return ids[-self.val_holdout_scenes :]
+
     def setup(self, stage: str | None = None) -> None:
         reg = self.registry
         if stage in (None, "fit"):
-            self.train_set = BOPDataset(self.root, self.train_splits, reg, train=True, augment=self.augment, min_visib_fract=self.min_visib_fract, **self.ds_kwargs)
-            if self.val_split:
-                self.val_set = BOPDataset(self.root, [self.val_split], reg, targets=self._test_images() if self.val_split == self.test_split else None, **self.ds_kwargs)
+            held = self.holdout_scene_ids() if self.val_split == "holdout" else []
+            if held and len(self.train_splits) > 1:  # the held-out scenes belong to the first training split only
+                self.train_set = torch.utils.data.ConcatDataset([
+                    BOPDataset(self.root, self.train_splits[:1], reg, train=True, augment=self.augment, min_visib_fract=self.min_visib_fract,
+                               exclude_scene_ids=held, **self.ds_kwargs),
+                    BOPDataset(self.root, self.train_splits[1:], reg, train=True, augment=self.augment, min_visib_fract=self.min_visib_fract, **self.ds_kwargs),
+                ])
+            else:
+                self.train_set = BOPDataset(self.root, self.train_splits, reg, train=True, augment=self.augment, min_visib_fract=self.min_visib_fract,
+                                            exclude_scene_ids=held, **self.ds_kwargs)
+            if self.val_split == "holdout":
+                self.val_set = BOPDataset(self.root, self.train_splits[:1], reg, scene_ids=held, min_visib_fract=self.min_visib_fract, **self.ds_kwargs)
+            elif self.val_split:
+                self.val_set = BOPDataset(self.root, [self.val_split], reg, targets=self._test_images() if self.val_split == self.test_split else None,
+                                          min_visib_fract=self.min_visib_fract if self.val_split != self.test_split else 0.0, **self.ds_kwargs)
         if stage in (None, "test", "validate"):
             self.test_set = BOPDataset(self.root, [self.test_split], reg, targets=self._test_images(), detections=self.detections, **self.ds_kwargs)
 

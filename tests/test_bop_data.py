@@ -247,3 +247,27 @@ def test_pose_overlays_use_each_instance_image(root):
     bg = PoseImageLogger()._background(None, batch, last)
     img = batch["rgb"][batch["inst_image"][last]].permute(1, 2, 0).numpy()
     assert bg.shape == (120, 160, 3) and np.array_equal(bg, img)
+
+
+def _image_keys(ds) -> set[tuple[str, int, int]]:
+    return {(ds.scenes[si].split, ds.scenes[si].scene_id, im) for si, im in ds.items}
+
+
+def test_validation_never_sees_the_test_images(root):
+    dm = BOPDataModule(root=str(root), batch_size=2)  # synth: its own val scenes
+    dm.setup("fit")
+    dm.setup("test")
+    val, test, train = _image_keys(dm.val_set), _image_keys(dm.test_set), _image_keys(dm.train_set)
+    assert val and test and not (val & test) and not (val & train)
+    assert {k[0] for k in val} == {"val"}
+
+
+def test_holdout_validation_takes_training_scenes_away_from_training(root):
+    dm = BOPDataModule(root=str(root), batch_size=2, val_split="holdout", val_holdout_scenes=1)
+    dm.setup("fit")
+    dm.setup("test")
+    val, train, test = _image_keys(dm.val_set), _image_keys(dm.train_set), _image_keys(dm.test_set)
+    assert val and train and not (val & train) and not (val & test)
+    assert {(k[0], k[1]) for k in val} == {("train_pbr", max(k[1] for k in val | train))}  # the last training scene
+    with pytest.raises(ValueError, match="val_holdout_scenes=5"):
+        BOPDataModule(root=str(root), val_split="holdout", val_holdout_scenes=5).setup("fit")

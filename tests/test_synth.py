@@ -201,9 +201,9 @@ def test_bad_synth_params():
 def test_cli_generates_a_dataset(tmp_path):
     p = subprocess.run(
         [sys.executable, "-m", "datamodules.synth", "--out", str(tmp_path / "s"), "--scenes", "1", "--test-scenes", "1",
-         "--views", "2", "--size", "64", "48", "--focal", "70", "--objects", "2", "--seed", "1"],
+         "--val-scenes", "1", "--views", "2", "--size", "64", "48", "--focal", "70", "--objects", "2", "--seed", "1"],
         cwd=ROOT, capture_output=True, text=True, timeout=300,
     )
     assert p.returncode == 0, p.stderr[-2000:]
-    assert "wrote 4 images" in p.stdout
+    assert "wrote 6 images (1 train_pbr + 1 test + 1 val" in p.stdout
     assert (tmp_path / "s" / "test" / "000000" / "rgb" / "000001.png").is_file()

@@ -6,7 +6,8 @@ root: ???                 # the folder holding models_eval/, train_pbr/, test/
 cache_dir: ${paths.data_dir}
 synth: null
 train_splits: [train_pbr]
-val_split: test
+val_split: holdout         # the last val_holdout_scenes scenes of train_pbr, never trained on
+val_holdout_scenes: 2
 test_split: test
 targets: test_targets_bop19.json
 keyframes: null

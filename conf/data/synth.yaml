@@ -8,6 +8,7 @@ cache_dir: ${paths.data_dir}
 synth:                    # SynthParams (datamodules/synth/generate.py); ~10 s on 2 CPU cores with EGL
   scenes: 16              # train_pbr scenes
   test_scenes: 3
+  val_scenes: 2
   views: 8                # static-scene camera views (neighbour views for the photometric loss)
   width: 320
   height: 240
@@ -15,7 +16,7 @@ synth:                    # SynthParams (datamodules/synth/generate.py); ~10 s o
   num_objects: 5          # drill, bracket, brick (discrete sym.), cone (continuous sym.), mug
   seed: 0
 train_splits: [train_pbr]
-val_split: test
+val_split: val             # its own scenes (synth.val_scenes): model selection never sees the test split
 test_split: test
 targets: test_targets_bop19.json
 keyframes: null

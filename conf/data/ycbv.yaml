@@ -7,7 +7,8 @@ root: ???
 cache_dir: ${paths.data_dir}
 synth: null
 train_splits: [train_pbr, train_real]
-val_split: test
+val_split: holdout         # the last val_holdout_scenes scenes of train_pbr, never trained on
+val_holdout_scenes: 2
 test_split: test
 targets: test_targets_bop19.json
 keyframes: null           # a keyframe list (SCENE/IMAGE lines) instead of the BOP targets

@@ -42,6 +42,7 @@ class SynthParams:
 
     scenes: int = 16  # train_pbr scenes
     test_scenes: int = 3
+    val_scenes: int = 2  # the "val" split: model selection never sees the test scenes
     views: int = 8  # camera views per scene
     width: int = 320
     height: int = 240
@@ -55,8 +56,9 @@ class SynthParams:
         for k in ("scenes", "views", "width", "height"):
             if getattr(self, k) < 1:
                 raise ValueError(f"synth {k} must be >= 1, got {getattr(self, k)}")
-        if self.test_scenes < 0:
-            raise ValueError(f"synth test_scenes must be >= 0, got {self.test_scenes}")
+        for k in ("test_scenes", "val_scenes"):
+            if getattr(self, k) < 0:
+                raise ValueError(f"synth {k} must be >= 0, got {getattr(self, k)}")
 
     def key(self) -> str:
         return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
@@ -225,10 +227,17 @@ def generate(root: str | Path, params: SynthParams = SynthParams(), renderer: Re
     objects = make_objects(params.num_objects, seed=params.seed)
     _write_models(root, objects)
     bop_io.save_json(root / "camera.json", {"cx": params.K[0, 2], "cy": params.K[1, 2], "fx": params.focal, "fy": params.focal, "width": params.width, "height": params.height, "depth_scale": DEPTH_SCALE})
-    total = params.scenes + params.test_scenes
+    total = params.scenes + params.test_scenes + params.val_scenes
     targets = []
     for s in range(total):
-        split, scene_id = ("train_pbr", s) if s < params.scenes else ("test", s - params.scenes)
+        # train_pbr, then test, then val scenes: each scene's generator depends on its index
+        # only, so adding val scenes leaves the train and test scenes as they were
+        if s < params.scenes:
+            split, scene_id = "train_pbr", s
+        elif s < params.scenes + params.test_scenes:
+            split, scene_id = "test", s - params.scenes
+        else:
+            split, scene_id = "val", s - params.scenes - params.test_scenes
         rng = np.random.default_rng([params.seed, s])
         res = render_scene(root / split / f"{scene_id:06d}", objects, params, rng, renderer)
         if split == "test":
