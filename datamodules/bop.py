@@ -29,6 +29,7 @@ from lightning import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
 from . import bop_io
+from .checks import check_int, check_number
 from .crops import crop_affine, crop_image, dynamic_zoom_in, xywh_to_center_side
 from .registry import ObjectRegistry
 
@@ -268,6 +269,13 @@ class BOPDataset(Dataset):
                     raise bop_io.BOPFormatError(f"{sc.path / sc.rgb_dir}: image {im_id:06d} of scene_gt.json is missing")
                 if self._instances(sc, im_id, count=True):
                     self.items.append((si, im_id))
+        if not self.items:
+            where = ", ".join(str(self.root / sp) for sp in splits)
+            raise ValueError(
+                f"{where}: no image with an annotated instance of the registry's objects {sorted(registry.objects)}"
+                + ("" if targets is None else f" among the {len(want)} target images")
+                + ("" if scene_ids is None else f" in scenes {sorted(keep)}")
+            )
         if self.skipped_instances:
             log.info("%s %s: skipped %d instances with no visible pixels", self.root.name, list(splits), self.skipped_instances)
         if self.unknown_objects:
@@ -573,6 +581,17 @@ class BOPDataModule(LightningDataModule):
         seed: int = 0,
     ) -> None:
         super().__init__()
+        for key, value, lo in (("batch_size", batch_size, 1), ("num_workers", num_workers, 0), ("crop_size", crop_size, 8), ("out_size", out_size, 8),
+                               ("num_neighbours", num_neighbours, 0), ("num_keypoints", num_keypoints, 1), ("num_regions", num_regions, 1),
+                               ("val_holdout_scenes", val_holdout_scenes, 0)):
+            check_int(f"data.{key}", value, lo)
+        check_number("data.pad_scale", pad_scale, 0.0, lo_open=True)
+        for key, value in (("scale_jitter", scale_jitter), ("shift_jitter", shift_jitter), ("min_visib_fract", min_visib_fract)):
+            check_number(f"data.{key}", value, 0.0, 1.0)
+        if len(depth_range) != 2 or not 0 < float(depth_range[0]) < float(depth_range[1]):
+            raise ValueError(f"data.depth_range must be [min, max] metres with 0 < min < max, got {list(depth_range)}")
+        if not train_splits:
+            raise ValueError("data.train_splits must name at least one split folder (e.g. [train_pbr])")
         self.dataset = dataset
         if root is None:
             if dataset != "synth":

@@ -61,8 +61,9 @@ def _overlay(root: Path, sc, im_id: int, models: dict, out: Path) -> Path:
     return path
 
 
-def check_dataset(root: str | Path, split: str = "test", out: str | Path | None = None, overlays: int = 4) -> dict:
-    """Validate ``root/split``; returns the summary (with a ``problems`` list)."""
+def check_dataset(root: str | Path, split: str = "test", out: str | Path | None = None, overlays: int = 4, decode: bool = True) -> dict:
+    """Validate ``root/split``; returns the summary (with a ``problems`` list). ``decode``:
+    decode every RGB image it counts (a truncated PNG is a problem)."""
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"--root {root} does not exist; expected a BOP dataset: {LAYOUT}")
@@ -85,6 +86,11 @@ def check_dataset(root: str | Path, split: str = "test", out: str | Path | None 
             n_images += 1
             if im_id not in sc.rgb_ext:
                 problems.append(f"{sc.path / sc.rgb_dir}: image {im_id:06d} of scene_gt.json is missing")
+            elif decode:
+                img_path = sc.path / sc.rgb_dir / f"{im_id:06d}{sc.rgb_ext[im_id]}"
+                img = cv2.imread(str(img_path), cv2.IMREAD_UNCHANGED)
+                if img is None or img.size == 0:
+                    problems.append(f"{img_path}: not a readable image (truncated or corrupt)")
             if im_id not in sc.camera:
                 problems.append(f"{sc.path / 'scene_camera.json'}: no entry for image {im_id}")
                 continue
@@ -136,9 +142,10 @@ def main(argv=None) -> int:
     p.add_argument("--split", default="test")
     p.add_argument("--out", default=None, help="folder for the PNG overlays")
     p.add_argument("--overlays", type=int, default=4)
+    p.add_argument("--no-decode", action="store_true", help="do not decode every image (faster on large training splits)")
     a = p.parse_args(argv)
     try:
-        s = check_dataset(a.root, a.split, a.out, a.overlays)
+        s = check_dataset(a.root, a.split, a.out, a.overlays, decode=not a.no_decode)
     except (FileNotFoundError, bop_io.BOPFormatError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

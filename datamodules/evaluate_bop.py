@@ -1,6 +1,6 @@
 """Evaluate any BOP results CSV with the paper's metrics.
 
-    dgecn-evaluate-bop --root DATASET --results RESULTS.csv --dataset lmo|ycbv|synth --out DIR
+    dgecn-evaluate-bop --root DATASET --results RESULTS.csv [--dataset lmo|ycbv|synth] --out DIR
     python -m datamodules.evaluate_bop ...       (the same)
 
 Needs only RGB-free files: ``models_eval/`` (+ ``models_info.json``), and per test scene
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import sys
 import time
 from collections import defaultdict
@@ -35,6 +36,8 @@ from dgecn.objects import ObjectModel
 
 from . import bop_io
 from .bop_datasets import DATASETS, get_dataset_info
+
+log = logging.getLogger(__name__)
 
 __all__ = ["evaluate_bop_results", "load_targets", "format_table", "main"]
 
@@ -128,14 +131,20 @@ def _progress(items: list, show: bool, what: str):
 def evaluate_bop_results(
     root: str | Path,
     results: str | Path,
-    dataset: str,
+    dataset: str | None = None,
     targets: str | Path | None = None,
     split: str | None = None,
     models_dir: str = "models_eval",
     progress: bool = False,
     timings: dict[str, float] | None = None,
 ) -> dict:
-    """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets"}``.
+    """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets",
+    "warnings"}``.
+
+    ``dataset`` (``lmo``, ``ycbv``, ``synth``) gives the object names and the ADD-S set; ``None``
+    takes them from ``models_info.json`` (the objects with symmetries are the ADD-S set).
+    Estimates of objects that are not among the targets' objects, and exact duplicate rows, are
+    reported in ``warnings`` (and logged), never dropped silently.
 
     ``progress`` shows a progress bar over the targets; ``timings``, if given, receives the
     seconds spent per stage (targets, results, models, gt, matching + errors, summary).
@@ -144,17 +153,40 @@ def evaluate_bop_results(
     root = Path(root)
     if not root.is_dir():
         raise FileNotFoundError(f"--root {root}: not a directory (expected a BOP dataset with models_eval/ and {split or 'test'}/)")
-    ds = get_dataset_info(dataset)
-    split = split or ds.test_split
+    ds = get_dataset_info(dataset) if dataset else None
+    split = split or (ds.test_split if ds else "test")
     tgt_path = Path(targets) if targets else root / "test_targets_bop19.json"
     tgts = load_targets(tgt_path, root, split)
     clock.lap("targets")
     estimates: dict[tuple[int, int, int], list[bop_io.BOPResult]] = defaultdict(list)
-    for r in bop_io.load_bop_results(results):
-        estimates[(r.scene_id, r.im_id, r.obj_id)].append(r)
-    clock.lap("results")
     obj_ids = sorted({t["obj_id"] for t in tgts})
-    objects = _object_models(root, models_dir, obj_ids, set(ds.symmetric), ds.names)
+    rows = bop_io.load_bop_results(results)
+    seen: set[tuple] = set()
+    unknown: dict[int, int] = defaultdict(int)
+    duplicates = 0
+    for r in rows:
+        if r.obj_id not in obj_ids:
+            unknown[r.obj_id] += 1
+            continue
+        key = (r.scene_id, r.im_id, r.obj_id, r.score, tuple(np.round(r.R, 9).ravel()), tuple(np.round(r.t, 9)))
+        duplicates += key in seen
+        seen.add(key)
+        estimates[(r.scene_id, r.im_id, r.obj_id)].append(r)
+    warnings = []
+    if unknown:
+        warnings.append(f"{results}: {sum(unknown.values())} estimates of objects {sorted(unknown)} that no target has (the targets' objects are {obj_ids}); ignored")
+    if duplicates:
+        warnings.append(f"{results}: {duplicates} rows repeat another row exactly (each counts as its own estimate, as in the BOP toolkit)")
+    for w in warnings:
+        log.warning(w)
+    clock.lap("results")
+    if ds is not None:
+        symmetric, names = set(ds.symmetric), ds.names
+    else:
+        info = bop_io.load_models_info(root / models_dir / "models_info.json")
+        symmetric = {o for o in obj_ids if o in info and (len(info[o]["symmetries_discrete"]) or len(info[o]["symmetries_continuous"]))}
+        names = {}
+    objects = _object_models(root, models_dir, obj_ids, symmetric, names)
     image_width = bop_io.dataset_image_width(root)
     metric = PoseMetrics(objects, image_width=image_width, bop19=False)  # the BOP19 recalls need BOP's own matching, below
     th_mspd = mspd_thresholds(image_width)
@@ -221,6 +253,7 @@ def evaluate_bop_results(
         "names": {str(k): o.label for k, o in objects.items()},
         "symmetric": sorted(k for k, o in objects.items() if o.symmetric),
         "n_targets": len(tgts),
+        "warnings": warnings,
     }
 
 
@@ -257,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="dgecn-evaluate-bop", description=__doc__.split("\n\n")[0])
     p.add_argument("--root", required=True, help="BOP dataset root (holds models_eval/ and the test split)")
     p.add_argument("--results", required=True, help="BOP results CSV (scene_id,im_id,obj_id,score,R,t,time)")
-    p.add_argument("--dataset", required=True, choices=sorted(DATASETS))
+    p.add_argument("--dataset", default=None, choices=sorted(DATASETS),
+                   help="names and ADD-S set of a known dataset (default: from models_info.json, symmetric = objects with symmetries)")
     p.add_argument("--out", required=True, help="output directory for metrics.json and table.md")
     p.add_argument("--targets", default=None, help="targets JSON or keyframe list (default ROOT/test_targets_bop19.json)")
     p.add_argument("--split", default=None, help="test split folder (default: test)")
@@ -271,7 +305,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "metrics.json").write_text(json.dumps({"per_object": summary["per_object"], "mean": summary["mean"]}, indent=2))
+    (out / "metrics.json").write_text(json.dumps({"per_object": summary["per_object"], "mean": summary["mean"], "warnings": summary["warnings"]}, indent=2))
+    for w in summary["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
     table = format_table(summary)
     (out / "table.md").write_text(table)
     print(table)

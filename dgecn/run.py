@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 log = logging.getLogger(__name__)
 
-__all__ = ["train", "evaluate", "build", "load_backbone_weights", "load_init_from", "load_weights_file", "write_metrics"]
+__all__ = ["train", "evaluate", "build", "check_checkpoint", "load_backbone_weights", "load_init_from", "load_weights_file", "write_metrics"]
 
 
 def _instantiate_group(cfg: DictConfig | None) -> list[Any]:
@@ -34,6 +34,35 @@ def _hydra_info() -> dict:
     return {"config_name": hc.job.config_name, "choices": choices, "overrides": list(hc.overrides.task)}
 
 
+def check_override_keys(cfg: DictConfig) -> None:
+    """Fail at start on a ``+key=value`` override that adds a top-level key nothing reads.
+
+    Hydra accepts ``+anything=1`` silently; a typo (``+extractr=pvnet``) would then train the
+    default model. Appending a config group (``+experiment=...``) is fine; any other added
+    top-level key raises ``ValueError`` with the keys that exist.
+    """
+    info = _hydra_info()
+    if not info:
+        return
+    from hydra import compose
+
+    try:
+        primary = set(compose(config_name=info["config_name"]).keys())
+    except Exception:  # noqa: BLE001 - no composable primary config (e.g. a test harness): nothing to compare with
+        return
+    conf_dir = Path(__file__).resolve().parent.parent / "conf"
+    for o in info["overrides"]:
+        if not o.startswith("+") or o.startswith("++"):
+            continue
+        top = o.lstrip("+").split("=", 1)[0].split(".", 1)[0].split("@", 1)[0]
+        if top in primary or (conf_dir / top).is_dir():
+            continue
+        raise ValueError(
+            f"override {o!r} adds the key {top!r}, which no component reads; the top-level keys are "
+            f"{sorted(k for k in primary if k != 'hydra')} and the config groups {sorted(p.name for p in conf_dir.iterdir() if p.is_dir())}"
+        )
+
+
 def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     """Seed, then instantiate datamodule, model, callbacks, loggers and trainer.
 
@@ -41,6 +70,7 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     ``instantiate(cfg.model)`` builds them all; only the dataset's objects (data, not config)
     are passed in here.
     """
+    check_override_keys(cfg)
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     log.info("datamodule <%s>", cfg.data._target_)
@@ -68,6 +98,24 @@ def load_weights_file(path: str | Path, option: str) -> dict:
     if not isinstance(state, dict):
         raise ValueError(f"{option}={path}: expected a state dict (name -> tensor), got {type(state).__name__}")
     return state
+
+
+def check_checkpoint(path: str | Path, option: str = "ckpt_path") -> Path:
+    """``path`` if it is a Lightning checkpoint written by this project, else a clear error.
+
+    A corrupt or truncated file gets "not a checkpoint of this project", not torch's advice to
+    retry with ``weights_only=False`` (wrong for a corrupt file, unsafe for a foreign one).
+    """
+    try:
+        ckpt = load_weights_file(path, option)
+    except ValueError as e:
+        raise ValueError(f"{e}: not a checkpoint of this project (a train.py run's checkpoints/*.ckpt)") from None
+    if "state_dict" not in ckpt or "dgecn_parts" not in ckpt:
+        raise ValueError(
+            f"{option}={path}: not a checkpoint of this project (no state_dict / dgecn_parts; keys {sorted(ckpt)[:8]}); "
+            "expected a train.py run's checkpoints/*.ckpt"
+        )
+    return Path(path)
 
 
 def load_backbone_weights(model: Any) -> None:
@@ -115,7 +163,10 @@ def train(cfg: DictConfig) -> dict:
     ckpt_for_test = None
     if cfg.get("train", True):
         if model.trains:
-            trainer.fit(model, datamodule=datamodule, ckpt_path=cfg.get("ckpt_path"))
+            resume = cfg.get("ckpt_path")
+            if resume is not None:
+                check_checkpoint(resume)
+            trainer.fit(model, datamodule=datamodule, ckpt_path=resume)
             fit_metrics = _scalar_metrics(trainer, "val/") | _scalar_metrics(trainer, "train/")
             best = getattr(trainer.checkpoint_callback, "best_model_path", "") if trainer.checkpoint_callback else ""
             ckpt_for_test = best or None
@@ -150,8 +201,8 @@ def evaluate(cfg: DictConfig) -> dict:
             f"ckpt_path=... is required: {what} has trainable weights "
             "(train it with train.py, then pass ckpt_path=<run dir>/checkpoints/last.ckpt)"
         )
-    if ckpt is not None and not Path(ckpt).is_file():
-        raise FileNotFoundError(f"ckpt_path={ckpt}: no such checkpoint file")
+    if ckpt is not None:
+        check_checkpoint(ckpt)
     trainer.test(model, datamodule=datamodule, ckpt_path=ckpt)
     metrics = {"ckpt_path": ckpt, **model.test_summary}
     _finish(cfg, trainer, metrics)

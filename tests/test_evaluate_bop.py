@@ -57,7 +57,7 @@ def test_evaluate_bop_cli_writes_metrics_and_table(tmp_path, capsys):
     write_results(tmp_path / "res.csv", meta["gt"])
     assert main(["--root", str(tmp_path), "--results", str(tmp_path / "res.csv"), "--dataset", "lmo", "--out", str(tmp_path / "ev")]) == 0
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
-    assert set(metrics) == {"per_object", "mean"}
+    assert set(metrics) == {"per_object", "mean", "warnings"}
     assert set(metrics["mean"]) == {"ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n", "ar_mssd", "ar_mspd", "ar"}
     table = (tmp_path / "ev" / "table.md").read_text()
     assert table.splitlines()[0] == "| Metric | ape | eggbox (s) | Mean |"
