@@ -10,7 +10,7 @@ from typing import Any
 import lightning as L
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 log = logging.getLogger(__name__)
 
@@ -156,8 +156,66 @@ def _scalar_metrics(trainer: L.Trainer, prefix: str) -> dict[str, float]:
     return {k: float(v) for k, v in trainer.callback_metrics.items() if k.startswith(prefix) and v.numel() == 1}
 
 
+def _comparable_overrides(run_dir: Path) -> list[str] | None:
+    path = run_dir / ".hydra" / "overrides.yaml"
+    if not path.is_file():
+        return None
+    return sorted(o for o in OmegaConf.load(path) if not o.split("=", 1)[0].lstrip("+~") in ("ckpt_path", "hydra.run.dir"))
+
+
+def resolve_resume(cfg: DictConfig) -> None:
+    """``ckpt_path=last``: resume the latest run of this task with the same overrides.
+
+    Looks for ``<log_dir>/<task_name>/runs/*/checkpoints/last.ckpt`` whose run was started with
+    the same command-line overrides (``ckpt_path`` aside), takes the newest, and points
+    ``ckpt_path`` at it and ``paths.output_dir`` at its run directory, so the checkpoints,
+    TensorBoard curves and ``metrics.json`` continue where they were. Raises
+    ``FileNotFoundError`` naming where it looked when there is none.
+    """
+    if cfg.get("ckpt_path") != "last":
+        return
+    info = _hydra_info()
+    mine = sorted(o for o in info.get("overrides", []) if o.split("=", 1)[0].lstrip("+~") not in ("ckpt_path", "hydra.run.dir"))
+    runs = Path(cfg.paths.log_dir) / str(cfg.task_name) / "runs"
+    here = Path(cfg.paths.output_dir).resolve()
+    found = []
+    for ckpt in runs.glob("*/checkpoints/last.ckpt"):
+        run_dir = ckpt.parent.parent
+        if run_dir.resolve() != here and _comparable_overrides(run_dir) == mine:
+            found.append((ckpt.stat().st_mtime, ckpt))
+    if not found:
+        raise FileNotFoundError(
+            f"ckpt_path=last: no {runs}/*/checkpoints/last.ckpt from a run with the same overrides {mine}; "
+            "pass ckpt_path=<run dir>/checkpoints/last.ckpt to resume a specific run"
+        )
+    ckpt = max(found)[1]
+    with open_dict(cfg):
+        cfg.ckpt_path = str(ckpt)
+        cfg.paths.output_dir = str(ckpt.parent.parent)
+    log.info("resuming %s in its run directory %s", ckpt, ckpt.parent.parent)
+
+
+def check_output_dir(path: str | Path, min_free_mb: float = 200.0) -> None:
+    """A clear error before training when the run directory is not writable or its disk is full."""
+    import shutil
+    import tempfile
+
+    p = Path(path)
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=p, prefix=".write_test_"):
+            pass
+    except OSError as e:
+        raise PermissionError(f"paths.output_dir={p}: not writable ({e.strerror}); set hydra.run.dir=<a writable folder>") from None
+    free_mb = shutil.disk_usage(p).free / 2**20
+    if free_mb < min_free_mb:
+        raise OSError(f"paths.output_dir={p}: only {free_mb:.0f} MB free on its disk (checkpoints need at least {min_free_mb:.0f} MB)")
+
+
 def train(cfg: DictConfig) -> dict:
     """Fit (if the model trains), test, write ``metrics.json``; returns the metrics dict."""
+    resolve_resume(cfg)
+    check_output_dir(cfg.paths.output_dir)
     datamodule, model, trainer = build(cfg)
     fit_metrics: dict[str, float] = {}
     ckpt_for_test = None

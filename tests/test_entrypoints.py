@@ -1,3 +1,4 @@
+import os
 import json
 import subprocess
 import sys
@@ -209,3 +210,59 @@ def test_every_experiment_composes(experiment):
         cfg = compose("train", overrides=[f"experiment={experiment}", "paths.output_dir=unused"])
     assert cfg.task_name == experiment
     assert cfg.data._target_ and cfg.pnp._target_ and cfg.trainer.max_epochs >= 1
+
+
+def test_kill_minus_9_then_ckpt_path_last_resumes_in_the_same_run_directory(tmp_path):
+    """A run killed mid-training is resumed by the same command with ckpt_path=last: it finds
+    the run's last.ckpt (refreshed every N steps), continues at its step, in its directory."""
+    import signal
+    import time
+
+    import torch
+
+    cmd = [sys.executable, "train.py", *TINY, "pnp=pointnet", "pnp.hidden=16", "data.num_train=256", "data.batch_size=8", "trainer.max_epochs=3",
+           "callbacks.step_checkpoint.every_n_train_steps=4", "callbacks.rich_progress_bar=null", "task_name=resume_test",
+           f"paths.log_dir={tmp_path}"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    last = None
+    while time.time() < deadline and proc.poll() is None:
+        found = list((tmp_path / "resume_test" / "runs").glob("*/checkpoints/last.ckpt"))
+        if found:
+            try:
+                if torch.load(found[0], weights_only=True)["global_step"] >= 8:
+                    last = found[0]
+                    break
+            except Exception:  # noqa: BLE001 - the file is being written
+                pass
+        time.sleep(0.2)
+    killed = proc.poll() is None
+    if killed:
+        proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    run_dir = (last or next((tmp_path / "resume_test" / "runs").glob("*/checkpoints/last.ckpt"))).parent.parent
+    step_at_kill = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=True)["global_step"]
+    assert (not killed) or step_at_kill < 3 * 32  # it died before the end
+    p = subprocess.run([*cmd, "ckpt_path=last"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    final = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=True)
+    assert final["global_step"] == 3 * 32 and final["epoch"] == 2  # 256 / 8 steps per epoch, 3 epochs
+    assert (run_dir / "metrics.json").is_file()  # the resumed run finished in the run directory it came from
+    runs = list((tmp_path / "resume_test" / "runs").iterdir())
+    assert sum((r / "checkpoints").is_dir() for r in runs) == 1
+
+
+def test_ckpt_path_last_without_a_previous_run_names_where_it_looked(tmp_path):
+    p = run_cli("train.py", *TINY, "pnp=pointnet", "ckpt_path=last", "task_name=nothing_yet", f"paths.log_dir={tmp_path}")
+    assert p.returncode != 0 and "ckpt_path=last: no" in p.stderr and "nothing_yet" in p.stderr
+
+
+def test_an_unwritable_output_directory_fails_before_training(tmp_path):
+    from dgecn.run import check_output_dir
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")  # a run directory below a file cannot be created, whoever runs the test
+    with pytest.raises(PermissionError, match=r"paths.output_dir=.*a_file/run: not writable"):
+        check_output_dir(blocker / "run")
+    with pytest.raises(OSError, match="MB free"):
+        check_output_dir(tmp_path, min_free_mb=1e12)

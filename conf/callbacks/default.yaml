@@ -1,11 +1,26 @@
-model_checkpoint:
+model_checkpoint:          # the best epoch by the monitored val metric (tested at the end of train.py)
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
   filename: "epoch_{epoch:03d}"
   monitor: val/add_mean
   mode: min
-  save_last: true
+  save_last: false
   auto_insert_metric_name: false
+last_checkpoint:           # checkpoints/last.ckpt at every epoch end (Lightning's save_last only follows a new best)
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  enable_version_counter: false
+step_checkpoint:           # ... and every N optimiser steps, so a crash mid-epoch loses at most N steps
+  _target_: lightning.pytorch.callbacks.ModelCheckpoint
+  dirpath: ${paths.output_dir}/checkpoints
+  filename: last
+  monitor: null
+  save_top_k: 1
+  every_n_train_steps: 200
+  enable_version_counter: false
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: epoch
