@@ -34,6 +34,18 @@ def _hydra_info() -> dict:
     return {"config_name": hc.job.config_name, "choices": choices, "overrides": list(hc.overrides.task)}
 
 
+def _single_console_logging() -> None:
+    """Lightning adds its own console handler and also propagates to the root logger that Hydra
+    configures (console + the run's log file): every INFO line appeared twice. Keep Hydra's."""
+    if _hydra_info():
+        for name in ("lightning.pytorch", "lightning.fabric", "lightning"):
+            lg = logging.getLogger(name)
+            for h in list(lg.handlers):
+                if isinstance(h, logging.StreamHandler) and not isinstance(h, logging.FileHandler):
+                    lg.removeHandler(h)
+            lg.propagate = True
+
+
 def check_override_keys(cfg: DictConfig) -> None:
     """Fail at start on a ``+key=value`` override that adds a top-level key nothing reads.
 
@@ -71,6 +83,7 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     are passed in here.
     """
     check_override_keys(cfg)
+    _single_console_logging()
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)
     log.info("datamodule <%s>", cfg.data._target_)
@@ -212,6 +225,22 @@ def check_output_dir(path: str | Path, min_free_mb: float = 200.0) -> None:
         raise OSError(f"paths.output_dir={p}: only {free_mb:.0f} MB free on its disk (checkpoints need at least {min_free_mb:.0f} MB)")
 
 
+def _fit_block(trainer: L.Trainer, model: Any, best: str) -> dict:
+    """``metrics.json``'s ``fit``: the validation of the best checkpoint (the one tested) and of
+    the last epoch, the monitored metric, and the last training losses."""
+    history = list(getattr(model, "val_history", []))
+    out: dict[str, Any] = {"last_train": _scalar_metrics(trainer, "train/"), "last_val": _scalar_metrics(trainer, "val/")}
+    cb = trainer.checkpoint_callback
+    if best and cb is not None:
+        import torch
+
+        epoch = torch.load(best, map_location="cpu", weights_only=True).get("epoch")
+        rows = [h for h in history if h["epoch"] == epoch]
+        out["best"] = {"checkpoint": best, "monitor": cb.monitor, "score": float(cb.best_model_score) if cb.best_model_score is not None else None,
+                       **(rows[-1] if rows else {"epoch": epoch})}
+    return out
+
+
 def train(cfg: DictConfig) -> dict:
     """Fit (if the model trains), test, write ``metrics.json``; returns the metrics dict."""
     resolve_resume(cfg)
@@ -225,9 +254,9 @@ def train(cfg: DictConfig) -> dict:
             if resume is not None:
                 check_checkpoint(resume)
             trainer.fit(model, datamodule=datamodule, ckpt_path=resume)
-            fit_metrics = _scalar_metrics(trainer, "val/") | _scalar_metrics(trainer, "train/")
             best = getattr(trainer.checkpoint_callback, "best_model_path", "") if trainer.checkpoint_callback else ""
             ckpt_for_test = best or None
+            fit_metrics = _fit_block(trainer, model, best)
         else:
             log.info("%s has nothing to train: skipping fit", type(model).__name__)
     test_summary: dict = {}
@@ -241,10 +270,27 @@ def train(cfg: DictConfig) -> dict:
     return metrics
 
 
+def summary_line(metrics: dict) -> str:
+    """The test result, one line per test condition, recalls with their % sign."""
+    lines = []
+    for row in metrics.get("per_condition") or []:
+        cond = " ".join(f"{k}={v:g}" if isinstance(v, (int, float)) else f"{k}={v}" for k, v in row.items()
+                        if k in ("sigma", "outlier_ratio", "split"))
+        parts = [f"{name} {row[k]:.1f} %" for k, name in (("add_recall_0.1d", "ADD(-S)@0.1d"), ("rep_recall_5px", "REP@5px"), ("ar", "AR(MSSD,MSPD)"))
+                 if k in row]
+        if row.get("add_mean") is not None and row["add_mean"] == row["add_mean"]:
+            parts.append(f"mean ADD {1000 * row['add_mean']:.1f} mm")
+        lines.append(f"test {cond}: " + ", ".join(parts) + f" (n={row.get('n')})")
+    return "\n".join(lines)
+
+
 def _finish(cfg: DictConfig, trainer: L.Trainer, metrics: dict) -> None:
-    """Write ``metrics.json`` and print the run directory, once (rank 0 under DDP)."""
+    """Write ``metrics.json`` and print the result and the run directory, once (rank 0 under DDP)."""
     if trainer.is_global_zero:
         path = write_metrics(cfg, metrics)
+        line = summary_line(metrics)
+        if line:
+            print(line)
         print(f"run directory: {path.parent}")
 
 

@@ -44,7 +44,7 @@ def test_train_fast_dev_run_writes_metrics(tmp_path):
     for r in rows:
         assert set(r) >= {"sigma", "outlier_ratio", "add_mean", "add_recall_0.1d", "rep_recall_5px", "n"}
         assert r["n"] == 8 and r["add_mean"] > 0
-    assert "train/loss" in m["fit"] and "val/add_mean" in m["fit"]
+    assert "train/loss" in m["fit"]["last_train"] and "val/add_mean" in m["fit"]["last_val"]
 
 
 @pytest.mark.parametrize(("pnp", "head", "trains"), [("ransac_epnp", "RansacEPnP", False), ("pointnet", "PointNetPnP", True), ("bpnp", "BPnP", False)])
@@ -74,7 +74,7 @@ def test_eval_ransac_epnp_without_checkpoint(tmp_path):
 def test_eval_learned_head_needs_a_checkpoint(tmp_path):
     with pytest.raises(ValueError, match="ckpt_path"):
         evaluate(cfg_for("eval", tmp_path, ["pnp=pointnet"]))
-    with pytest.raises(FileNotFoundError, match="no such checkpoint"):
+    with pytest.raises(FileNotFoundError, match="missing.ckpt: no such file"):
         evaluate(cfg_for("eval", tmp_path, ["pnp=pointnet", f"ckpt_path={tmp_path / 'missing.ckpt'}"]))
 
 
@@ -127,9 +127,10 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     m = train(cfg)
     (row,) = m["per_condition"]
     assert row["n"] > 0 and 0.0 <= row["add_recall_0.1d"] <= 100.0
-    assert "train/loss_seg" in m["fit"] and "train/loss_kp" in m["fit"] and "train/loss_depth" in m["fit"]
-    assert ("train/loss_pose" in m["fit"]) == (pnp != "ransac_epnp")
-    assert 0 < m["fit"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
+    fit_train = m["fit"]["last_train"]
+    assert "train/loss_seg" in fit_train and "train/loss_kp" in fit_train and "train/loss_depth" in fit_train
+    assert ("train/loss_pose" in fit_train) == (pnp != "ransac_epnp")
+    assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
 
 
 def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):
@@ -266,3 +267,13 @@ def test_an_unwritable_output_directory_fails_before_training(tmp_path):
         check_output_dir(blocker / "run")
     with pytest.raises(OSError, match="MB free"):
         check_output_dir(tmp_path, min_free_mb=1e12)
+
+
+def test_metrics_json_fit_block_holds_the_best_checkpoints_validation(tmp_path):
+    cfg = cfg_for("train", tmp_path, ["pnp=pointnet", "pnp.hidden=16", "trainer.max_epochs=3", "callbacks.rich_progress_bar=null"])
+    train(cfg)
+    m = read_metrics(tmp_path)
+    best = m["fit"]["best"]
+    assert best["checkpoint"] == m["best_ckpt"] and best["monitor"] == "val/add_mean"
+    assert best["add_mean"] == pytest.approx(best["score"], rel=1e-5)  # the row of the epoch that was tested
+    assert best["add_mean"] <= m["fit"]["last_val"]["val/add_mean"] + 1e-9

@@ -146,6 +146,7 @@ class PoseModule(LightningModule, abc.ABC):
         self.test_conditions: list[dict] = []
         self.test_summary: dict = {}
         self.test_results: list[dict] = []
+        self.val_history: list[dict] = []
         self._fit_start: float | None = None
 
     def save_plain_hyperparameters(self, ignore: list[str]) -> None:
@@ -228,6 +229,9 @@ class PoseModule(LightningModule, abc.ABC):
             return
         self.log("val/add_mean", m["add_mean"], prog_bar=True)
         self.log("val/add_recall_0.1d", m["mean"]["ad_0.1d"], prog_bar=True)
+        if not self.trainer.sanity_checking:  # one row per validation, for metrics.json's fit block
+            self.val_history.append({"epoch": int(self.current_epoch), "step": int(self.global_step), "add_mean": float(m["add_mean"]),
+                                     **{k: float(v) for k, v in m["mean"].items()}})
         self.log("val/rep_recall_5px", m["mean"]["rep_5px"])
         if self._fit_start is not None:  # for curves against wall time
             self.log("val/elapsed_s", time.perf_counter() - self._fit_start)
@@ -283,6 +287,7 @@ class PoseModule(LightningModule, abc.ABC):
                 "add_mean": m["add_mean"],
                 "add_recall_0.1d": m["mean"]["ad_0.1d"],
                 "rep_recall_5px": m["mean"]["rep_5px"],
+                **{k: m["mean"][k] for k in ("ar_mssd", "ar_mspd", "ar") if k in m["mean"]},
                 "n": m["mean"]["n"],
                 "n_invalid": m["n_invalid"],
                 "per_object": {self._label(k): v for k, v in m["per_object"].items()},
