@@ -24,7 +24,7 @@ from omegaconf import DictConfig
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SweepTableWriter", "collect_runs", "fig5_rows", "write_fig5", "TABLES"]
+__all__ = ["SweepTableWriter", "collect_runs", "fig5_rows", "sweep_rows", "write_fig5", "write_sweep", "TABLES"]
 
 FIG5_COLUMNS = ["head", "outlier_ratio", "sigma", "add_mean", "add_recall_0.1d", "rep_recall_5px", "n"]
 # the paper's order of the heads (then anything else, sorted)
@@ -148,11 +148,54 @@ def write_fig5(rows: Sequence[dict[str, Any]], out_dir: str | Path) -> list[Path
     return [csv_path, md_path, png_path]
 
 
-TABLES = {"fig5": (fig5_rows, write_fig5)}
+SWEEP_METRICS = ["add_recall_0.1d", "rep_recall_5px", "ar", "add_mean", "n"]
 
 
-def write_tables(sweep_dir: str | Path, tables: Sequence[str]) -> list[Path]:
-    """Collect the sweep's jobs and write each named table into ``sweep_dir``."""
+def sweep_rows(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (job, test condition) of any sweep: the overrides that differ between the
+    jobs (what was swept), the condition, and the test metrics (recalls in %, ADD in metres)."""
+    ov = [dict(o.lstrip("+").split("=", 1) for o in run.get("overrides", []) if "=" in o) for run in runs]
+    swept = sorted({k for d in ov for k in d if len({e.get(k) for e in ov}) > 1})
+    rows = []
+    for run, d in zip(runs, ov):
+        for c in run.get("per_condition", []) or [{}]:
+            cond = {k: c[k] for k in ("split", "sigma", "outlier_ratio") if k in c}
+            rows.append({"job": Path(run["run_dir"]).name, **{k: d.get(k, "") for k in swept}, **cond, **{k: c.get(k) for k in SWEEP_METRICS}})
+    return rows
+
+
+def write_sweep(rows: Sequence[dict[str, Any]], out_dir: str | Path, name: str = "sweep") -> list[Path]:
+    """``<name>.csv`` and ``<name>.md``: the rows of ``sweep_rows``."""
+    out_dir = Path(out_dir)
+    cols = list(rows[0]) if rows else ["job"]
+    csv_path, md_path = out_dir / f"{name}.csv", out_dir / f"{name}.md"
+    with open(csv_path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=cols)
+        w.writeheader()
+        w.writerows(rows)
+
+    def cell(k: str, v: Any) -> str:
+        if v is None:
+            return "–"
+        if k == "add_mean":
+            return f"{1000 * v:.1f} mm"
+        if k in ("add_recall_0.1d", "rep_recall_5px", "ar"):
+            return f"{v:.1f} %"
+        return str(v)
+
+    heads = {"add_recall_0.1d": "ADD(-S)@0.1d", "rep_recall_5px": "REP@5px", "ar": "AR (MSSD, MSPD)", "add_mean": "mean ADD"}
+    lines = ["| " + " | ".join(heads.get(c, c) for c in cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(cell(c, r.get(c)) for c in cols) + " |" for r in rows]
+    md_path.write_text(f"# {name}\n\n" + "\n".join(lines) + "\n")
+    return [csv_path, md_path]
+
+
+TABLES = {"fig5": (fig5_rows, write_fig5), "sweep": (sweep_rows, write_sweep)}
+
+
+def write_tables(sweep_dir: str | Path, tables: Sequence[str], name: str | None = None) -> list[Path]:
+    """Collect the sweep's jobs and write each named table into ``sweep_dir`` (``sweep`` is
+    named ``<name>.*``, the sweep's task name)."""
     unknown = [t for t in tables if t not in TABLES]
     if unknown:
         raise ValueError(f"unknown table(s) {unknown}; available: {sorted(TABLES)}")
@@ -160,18 +203,20 @@ def write_tables(sweep_dir: str | Path, tables: Sequence[str]) -> list[Path]:
     paths: list[Path] = []
     for t in tables:
         rows_fn, write_fn = TABLES[t]
-        paths += write_fn(rows_fn(runs), sweep_dir)
+        paths += write_fn(rows_fn(runs), sweep_dir, name or "sweep") if t == "sweep" else write_fn(rows_fn(runs), sweep_dir)
     return paths
 
 
 class SweepTableWriter(Callback):
     """Hydra callback: at the end of a multirun, write ``tables`` into the sweep directory.
 
-    Configure under ``hydra.callbacks`` (see ``conf/experiment/fig5_sphere.yaml``).
+    Configure under ``hydra.callbacks``: ``conf/hydra/default.yaml`` attaches ``sweep`` (one
+    row per job, named after the sweep's ``task_name``) to every multirun;
+    ``conf/experiment/fig5_sphere.yaml`` adds ``fig5``.
     """
 
-    def __init__(self, tables: Sequence[str] = ("fig5",)) -> None:
-        self.tables = list(tables)
+    def __init__(self, tables: Sequence[str] = ("fig5",), name: str | None = None) -> None:
+        self.tables, self.name = list(tables), name
         unknown = [t for t in self.tables if t not in TABLES]
         if unknown:
             raise ValueError(f"SweepTableWriter: unknown table(s) {unknown}; available: {sorted(TABLES)}")
@@ -179,13 +224,13 @@ class SweepTableWriter(Callback):
     def on_multirun_end(self, config: DictConfig, **kwargs: Any) -> None:
         sweep_dir = Path(config.hydra.sweep.dir)
         try:
-            paths = write_tables(sweep_dir, self.tables)
+            paths = write_tables(sweep_dir, self.tables, self.name)
         except (FileNotFoundError, ValueError) as e:
             log.error("SweepTableWriter: %s", e)
             return
         for p in paths:
             log.info("wrote %s", p)
-        md = sweep_dir / f"{self.tables[0]}.md"
+        md = sweep_dir / f"{self.name or 'sweep' if self.tables[0] == 'sweep' else self.tables[0]}.md"
         if md.is_file():
             print(md.read_text())
         print(f"tables written to {sweep_dir}")
@@ -195,8 +240,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p = argparse.ArgumentParser(description="Write the paper tables of a finished sweep.")
     p.add_argument("sweep_dir")
     p.add_argument("--table", action="append", dest="tables", help=f"one of {sorted(TABLES)} (repeatable; default fig5)")
+    p.add_argument("--name", default=None, help="file name of the sweep table (default: sweep)")
     a = p.parse_args(argv)
-    for path in write_tables(a.sweep_dir, a.tables or ["fig5"]):
+    for path in write_tables(a.sweep_dir, a.tables or ["fig5"], a.name):
         print(path)
 
 

@@ -56,3 +56,25 @@ def test_bad_sweeps_raise_clear_errors(tmp_path):
         fig5_rows(collect_runs(tmp_path))
     with pytest.raises(ValueError, match="unknown table"):
         SweepTableWriter(tables=["table9"])
+
+
+def test_any_sweep_gets_a_table_named_after_it(tmp_path):
+    fake_job(tmp_path, 0, "dgpnp", {9.0: 0.016}, overrides=["pnp.rot6d=rows", "seed=1"])
+    fake_job(tmp_path, 1, "dgpnp", {9.0: 0.021}, overrides=["pnp.rot6d=cols", "seed=1"])
+    paths = write_tables(tmp_path, ["sweep"], name="my_sweep")
+    assert {p.name for p in paths} == {"my_sweep.csv", "my_sweep.md"}
+    rows = list(csv.DictReader(open(tmp_path / "my_sweep.csv")))
+    assert [r["pnp.rot6d"] for r in rows] == ["rows", "cols"] and "seed" not in rows[0]  # only what was swept
+    md = (tmp_path / "my_sweep.md").read_text()
+    assert "16.0 mm" in md and "21.0 mm" in md and "%" in md
+
+
+def test_every_multirun_has_the_sweep_table_callback():
+    from hydra import compose, initialize_config_dir
+
+    from .conftest import ROOT
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=["experiment=sphere"], return_hydra_config=True)
+    cb = cfg.hydra.callbacks.sweep_table
+    assert cb._target_ == "callbacks.sweep_tables.SweepTableWriter" and list(cb.tables) == ["sweep"] and cb.name == "sphere"

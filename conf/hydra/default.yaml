@@ -6,3 +6,10 @@ sweep:
   subdir: ${hydra.job.num}
 job:
   chdir: false
+# every multirun writes <task_name>.md / .csv into its sweep directory: one row per job and
+# test condition, the swept overrides and the test metrics (callbacks/sweep_tables.py)
+callbacks:
+  sweep_table:
+    _target_: callbacks.sweep_tables.SweepTableWriter
+    tables: [sweep]
+    name: ${task_name}
