@@ -28,7 +28,7 @@ __all__ = ["SweepTableWriter", "collect_runs", "fig5_rows", "sweep_rows", "write
 
 FIG5_COLUMNS = ["head", "outlier_ratio", "sigma", "add_mean", "add_recall_0.1d", "rep_recall_5px", "n"]
 # the paper's order of the heads (then anything else, sorted)
-HEAD_ORDER = ["oracle", "ransac_epnp", "ransac_epnp_opencv", "pointnet", "patch", "bpnp", "dgpnp"]
+HEAD_ORDER = ["oracle", "ransac_epnp", "ransac_epnp_opencv", "cluster", "pointnet", "patch", "bpnp", "dgpnp", "dgpnp_paper"]
 HEAD_LABELS = {
     "oracle": "Oracle (PnP on true inliers)",
     "ransac_epnp": "RANSAC-EPnP",
@@ -37,6 +37,8 @@ HEAD_LABELS = {
     "patch": "Patch-PnP",
     "bpnp": "BPnP",
     "dgpnp": "DG-PnP (ours)",
+    "dgpnp_paper": "DG-PnP, the paper's inputs/outputs",
+    "cluster": "Mean-shift centres + weak-persp. + LM (no learning)",
 }
 
 

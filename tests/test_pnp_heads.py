@@ -318,7 +318,7 @@ def test_oracle_is_exact_without_noise_and_needs_the_inlier_mask():
 
 
 # ------------------------------------------------------------------ all heads
-HEADS = ["ransac_epnp", "pointnet", "dgpnp", "patch", "bpnp", "oracle"]
+HEADS = ["ransac_epnp", "pointnet", "dgpnp", "dgpnp_paper", "patch", "bpnp", "oracle", "cluster"]
 
 
 @pytest.mark.parametrize("name", HEADS)

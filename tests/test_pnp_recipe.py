@@ -228,3 +228,15 @@ def test_every_learned_head_config_composes_with_the_recipe_and_the_paper_set():
         assert (paper.robust_init, paper.rot6d, paper.rot_init, paper.translation, paper.graph_points) == ("none", "cols", "none", "site", None)
         cfg = compose("train", overrides=["experiment=sphere"])
         assert cfg.model.scheduler_interval == "step" and cfg.model.rotation_term == 1.0
+
+
+def test_cluster_pnp_is_near_exact_without_noise_and_has_no_weights():
+    from dgecn.pnp import ClusterPnP
+
+    b = batch(sigma=0.0, ratio=0.3)
+    head = ClusterPnP(refine="gn")
+    assert not head.has_weights
+    est = head.train()(b["corr"])  # refines in training mode too: nothing is trained
+    assert rot_deg(est.R, b["R_gt"]).max() < 0.05 and (est.t - b["t_gt"]).norm(dim=-1).max() < 1e-3
+    with pytest.raises(ValueError, match="pnp.rot_init must be 'affine'"):
+        ClusterPnP(rot_init="none")

@@ -1,7 +1,9 @@
 """PnP heads: one interface (``PnPHead.forward(corr) -> PoseEstimate``), one module per head."""
 
 from .base import PnPHead, PoseEstimate, decode_allo6d_site
+from .learned import LearnedPnPHead
 from .bpnp import BPnP, bpnp_solve
+from .cluster import ClusterPnP
 from .dgpnp import DGPnP
 from .oracle import OraclePnP
 from .patch import PatchPnP, splat_hypotheses
@@ -10,7 +12,9 @@ from .ransac_epnp import RansacEPnP, RansacParams, solve_ransac_epnp
 
 __all__ = [
     "BPnP",
+    "ClusterPnP",
     "DGPnP",
+    "LearnedPnPHead",
     "OraclePnP",
     "PatchPnP",
     "PnPHead",
