@@ -10,11 +10,9 @@ from omegaconf import DictConfig  # noqa: E402
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    from dgecn.run import train
+    from dgecn.run import optimized_value, train
 
-    metrics = train(cfg)
-    key = cfg.get("optimized_metric")
-    return metrics.get("fit", {}).get(key) if key else None
+    return optimized_value(train(cfg), cfg.get("optimized_metric"))
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 log = logging.getLogger(__name__)
 
-__all__ = ["train", "evaluate", "build", "check_checkpoint", "load_backbone_weights", "load_init_from", "load_weights_file", "write_metrics"]
+__all__ = ["train", "evaluate", "build", "check_checkpoint", "optimized_value", "load_backbone_weights", "load_init_from", "load_weights_file", "write_metrics"]
 
 
 def _instantiate_group(cfg: DictConfig | None) -> list[Any]:
@@ -239,6 +239,19 @@ def _fit_block(trainer: L.Trainer, model: Any, best: str) -> dict:
         out["best"] = {"checkpoint": best, "monitor": cb.monitor, "score": float(cb.best_model_score) if cb.best_model_score is not None else None,
                        **(rows[-1] if rows else {"epoch": epoch})}
     return out
+
+
+def optimized_value(metrics: dict, key: str | None) -> float | None:
+    """The value a Hydra sweeper optimises (``optimized_metric``): the best checkpoint's score
+    when it is the checkpoint's monitor, else the last validation's value; ``None`` if absent."""
+    if not key:
+        return None
+    fit = metrics.get("fit") or {}
+    best = fit.get("best") or {}
+    if best.get("monitor") == key and best.get("score") is not None:
+        return float(best["score"])
+    value = (fit.get("last_val") or {}).get(key)
+    return None if value is None else float(value)
 
 
 def train(cfg: DictConfig) -> dict:

@@ -277,3 +277,23 @@ def test_metrics_json_fit_block_holds_the_best_checkpoints_validation(tmp_path):
     assert best["checkpoint"] == m["best_ckpt"] and best["monitor"] == "val/add_mean"
     assert best["add_mean"] == pytest.approx(best["score"], rel=1e-5)  # the row of the epoch that was tested
     assert best["add_mean"] <= m["fit"]["last_val"]["val/add_mean"] + 1e-9
+
+
+def test_a_sweep_on_the_submitit_local_launcher_writes_its_table(tmp_path):
+    p = run_cli("train.py", "-m", "hydra/launcher=local", *TINY, "pnp=cluster,ransac_epnp", "task_name=local_sweep",
+                f"hydra.sweep.dir={tmp_path}", "callbacks.rich_progress_bar=null")
+    assert p.returncode == 0, p.stderr[-3000:]
+    rows = (tmp_path / "local_sweep.csv").read_text().splitlines()
+    assert rows[0].startswith("job,pnp,sigma,outlier_ratio") and len(rows) == 1 + 2 * 2  # 2 jobs x 2 test conditions
+    assert any((tmp_path / ".submitit").iterdir())  # the jobs ran through submitit
+
+
+def test_optuna_sweep_returns_the_optimized_metric(tmp_path):
+    p = run_cli("train.py", "-m", "experiment=optuna_pnp", *[o for o in TINY if not o.startswith(("data=", "model=", "extractor="))],
+                "hydra.sweeper.n_trials=2", "trainer.max_epochs=1", f"hydra.sweep.dir={tmp_path}", "callbacks.rich_progress_bar=null")
+    assert p.returncode == 0, p.stderr[-3000:]
+    import yaml
+
+    res = yaml.safe_load((tmp_path / "optimization_results.yaml").read_text())
+    assert res["name"] == "optuna" and isinstance(res["best_value"], float) and res["best_value"] > 0
+    assert set(res["best_params"]) == {"model.optimizer.lr", "pnp.point_dim", "pnp.emb_dim"}
