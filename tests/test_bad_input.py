@@ -180,3 +180,24 @@ def test_results_csv_missing_file_is_a_clean_cli_error(tmp_path, capsys):
     make_tiny_bop(tmp_path)
     assert evaluate_main(["--root", str(tmp_path), "--results", str(tmp_path / "none.csv"), "--out", str(tmp_path / "o")]) == 2
     assert "none.csv" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ predict inputs
+def test_predict_rejects_a_checkpoint_of_a_pnp_stage_and_a_missing_config(tmp_path):
+    from omegaconf import OmegaConf
+
+    from datamodules.predict import load_camera, load_run_model
+
+    ck = tmp_path / "run" / "checkpoints" / "last.ckpt"
+    ck.parent.mkdir(parents=True)
+    torch.save({"state_dict": {}, "dgecn_parts": {"head": "PointNetPnP"}}, ck)
+    with pytest.raises(FileNotFoundError, match=r"\.hydra/config.yaml is missing"):
+        load_run_model(ck)
+    (tmp_path / "run" / ".hydra").mkdir()
+    OmegaConf.save(OmegaConf.create({"model": {"_target_": "dgecn.modules.PnPStage"}, "paths": {"output_dir": "x"}}), tmp_path / "run" / ".hydra" / "config.yaml")
+    with pytest.raises(ValueError, match=r"checkpoint of dgecn.modules.PnPStage .*needs a model that estimates poses from images"):
+        load_run_model(ck)
+    bad = tmp_path / "cam.json"
+    bad.write_text('{"f": 1}')
+    with pytest.raises(ValueError, match=r"cam.json: expected fx, fy, cx, cy"):
+        load_camera(bad)

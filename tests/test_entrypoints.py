@@ -297,3 +297,41 @@ def test_optuna_sweep_returns_the_optimized_metric(tmp_path):
     res = yaml.safe_load((tmp_path / "optimization_results.yaml").read_text())
     assert res["name"] == "optuna" and isinstance(res["best_value"], float) and res["best_value"] > 0
     assert set(res["best_params"]) == {"model.optimizer.lr", "pnp.point_dim", "pnp.emb_dim"}
+
+
+def test_predict_writes_poses_overlays_and_a_bop_csv_and_reports_bad_images(tmp_path_factory, tmp_path):
+    from datamodules import bop_io
+
+    from .synth_fixture import tiny_synth_root
+
+    root = tiny_synth_root(tmp_path_factory)
+    run = tmp_path / "run"
+    p = run_cli("train.py", f"data.root={root}", "data=synth", "model=dgecn", "extractor=dgecn", "pnp=cluster", "logger=csv", "trainer=cpu",
+                "trainer.max_epochs=1", "+trainer.limit_train_batches=2", "+trainer.limit_val_batches=1", "test=false", "data.batch_size=2",
+                "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16", "callbacks.rich_progress_bar=null",
+                f"hydra.run.dir={run}")
+    assert p.returncode == 0, p.stderr[-3000:]
+    ckpt = run / "checkpoints" / "last.ckpt"
+    # a BOP root: cameras from scene_camera.json, ids from the dataset -> a CSV evaluate_bop reads
+    out = tmp_path / "pred_bop"
+    p = run_cli("predict.py", f"ckpt_path={ckpt}", f"input={root}", f"out={out}", f"hydra.run.dir={tmp_path / 'h1'}")
+    assert p.returncode == 0, p.stderr[-3000:]
+    n_images = len(list(out.glob("*_overlay.png")))
+    assert n_images == len(list(out.glob("*.json"))) > 0
+    rows = bop_io.load_bop_results(out / "results.csv")  # parses, in BOP's format
+    one = json.loads(next(out.glob("*.json")).read_text())
+    assert set(one) >= {"image", "scene_id", "im_id", "poses"} and all(set(q) == {"obj_id", "R", "t", "score"} for q in one["poses"])
+    assert len(rows) == sum(len(json.loads(f.read_text())["poses"]) for f in out.glob("*.json"))
+    # a folder of images with a camera file, one of them not an image: reported, the others processed
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    src = next((root / "test" / "000000" / "rgb").glob("*.png"))
+    (imgs / "a.png").write_bytes(src.read_bytes())
+    (imgs / "broken.png").write_bytes(b"not a png")
+    (imgs / "cam.json").write_text(json.dumps({"fx": 180.0, "fy": 180.0, "cx": 79.5, "cy": 59.5}))
+    p = run_cli("predict.py", f"ckpt_path={ckpt}", f"input={imgs}", f"camera={imgs / 'cam.json'}", f"out={tmp_path / 'pred'}", f"hydra.run.dir={tmp_path / 'h2'}")
+    assert p.returncode == 1 and "broken.png: not a readable image" in p.stderr
+    assert (tmp_path / "pred" / "a.json").is_file() and (tmp_path / "pred" / "a_overlay.png").is_file()
+    # no camera for plain images; a checkpoint of a PnP stage
+    p = run_cli("predict.py", f"ckpt_path={ckpt}", f"input={imgs}", f"hydra.run.dir={tmp_path / 'h3'}")
+    assert p.returncode != 0 and "pass camera=K.json" in p.stderr

@@ -133,8 +133,10 @@ class DGECN(PoseModule):
         """One pose per instance the extractor finds (or per GT instance with
         ``test_instances=gt``, per detection with ``file``), and those instances' RoIs
         (``image_index``, ``obj_id``, ``score``, ``roi_center``, ``roi_scale``). No GT pose is
-        read. ``image_out``: the full-image outputs when already computed."""
-        self._check_batch(batch)
+        read. ``image_out``: the full-image outputs when already computed. With
+        ``test_instances=pred`` the batch needs only ``rgb`` and ``K`` (``predict.py``)."""
+        if self.test_instances != "pred" or "rgb" not in batch or "K" not in batch:
+            self._check_batch(batch)
         image_out = self.extractor.forward_image(batch) if image_out is None else image_out
         if self.test_instances == "gt":
             rois = self.extractor.gt_rois(batch)
