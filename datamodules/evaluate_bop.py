@@ -25,6 +25,7 @@ import sys
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -104,101 +105,19 @@ class _StageClock:
         self.t = now
 
 
-def _add_bop19_recalls(summary: dict, hits: dict[int, dict[str, np.ndarray]], n: dict[int, int]) -> None:
-    """``ar_mssd``, ``ar_mspd`` and ``ar`` in percent per object, and pooled over all targets
-    in ``mean`` (BOP's dataset score)."""
-    tot = {"mssd": 0.0, "mspd": 0.0}
-    for oid, h in hits.items():
-        row = summary["per_object"].setdefault(str(oid), {})
-        for k in ("mssd", "mspd"):
-            row[f"ar_{k}"] = 100.0 * float(h[k].mean()) / n[oid] if n[oid] else 0.0
-            tot[k] += float(h[k].mean())
-        row["ar"] = (row["ar_mssd"] + row["ar_mspd"]) / 2
-    total = sum(n.values())
-    if total:
-        summary["mean"]["ar_mssd"], summary["mean"]["ar_mspd"] = 100.0 * tot["mssd"] / total, 100.0 * tot["mspd"] / total
-        summary["mean"]["ar"] = (summary["mean"]["ar_mssd"] + summary["mean"]["ar_mspd"]) / 2
+_CTX: dict[str, Any] = {}  # the evaluation's read-only context, inherited by forked workers
 
 
-def _progress(items: list, show: bool, what: str):
-    if not show:
-        return items
-    from rich.progress import track
-
-    return track(items, description=what, transient=True)
-
-
-def evaluate_bop_results(
-    root: str | Path,
-    results: str | Path,
-    dataset: str | None = None,
-    targets: str | Path | None = None,
-    split: str | None = None,
-    models_dir: str = "models_eval",
-    progress: bool = False,
-    timings: dict[str, float] | None = None,
-) -> dict:
-    """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets",
-    "warnings"}``.
-
-    ``dataset`` (``lmo``, ``ycbv``, ``synth``) gives the object names and the ADD-S set; ``None``
-    takes them from ``models_info.json`` (the objects with symmetries are the ADD-S set).
-    Estimates of objects that are not among the targets' objects, and exact duplicate rows, are
-    reported in ``warnings`` (and logged), never dropped silently.
-
-    ``progress`` shows a progress bar over the targets; ``timings``, if given, receives the
-    seconds spent per stage (targets, results, models, gt, matching + errors, summary).
-    """
-    clock = _StageClock(timings)
-    root = Path(root)
-    if not root.is_dir():
-        raise FileNotFoundError(f"--root {root}: not a directory (expected a BOP dataset with models_eval/ and {split or 'test'}/)")
-    ds = get_dataset_info(dataset) if dataset else None
-    split = split or (ds.test_split if ds else "test")
-    tgt_path = Path(targets) if targets else root / "test_targets_bop19.json"
-    tgts = load_targets(tgt_path, root, split)
-    clock.lap("targets")
-    estimates: dict[tuple[int, int, int], list[bop_io.BOPResult]] = defaultdict(list)
-    obj_ids = sorted({t["obj_id"] for t in tgts})
-    rows = bop_io.load_bop_results(results)
-    seen: set[tuple] = set()
-    unknown: dict[int, int] = defaultdict(int)
-    duplicates = 0
-    for r in rows:
-        if r.obj_id not in obj_ids:
-            unknown[r.obj_id] += 1
-            continue
-        key = (r.scene_id, r.im_id, r.obj_id, r.score, tuple(np.round(r.R, 9).ravel()), tuple(np.round(r.t, 9)))
-        duplicates += key in seen
-        seen.add(key)
-        estimates[(r.scene_id, r.im_id, r.obj_id)].append(r)
-    warnings = []
-    if unknown:
-        warnings.append(f"{results}: {sum(unknown.values())} estimates of objects {sorted(unknown)} that no target has (the targets' objects are {obj_ids}); ignored")
-    if duplicates:
-        warnings.append(f"{results}: {duplicates} rows repeat another row exactly (each counts as its own estimate, as in the BOP toolkit)")
-    for w in warnings:
-        log.warning(w)
-    clock.lap("results")
-    if ds is not None:
-        symmetric, names = set(ds.symmetric), ds.names
-    else:
-        info = bop_io.load_models_info(root / models_dir / "models_info.json")
-        symmetric = {o for o in obj_ids if o in info and (len(info[o]["symmetries_discrete"]) or len(info[o]["symmetries_continuous"]))}
-        names = {}
-    objects = _object_models(root, models_dir, obj_ids, symmetric, names)
-    image_width = bop_io.dataset_image_width(root)
-    metric = PoseMetrics(objects, image_width=image_width, bop19=False)  # the BOP19 recalls need BOP's own matching, below
-    th_mspd = mspd_thresholds(image_width)
+def _evaluate_targets(tgts: list[dict]) -> tuple[dict[str, torch.Tensor], dict[int, dict[str, np.ndarray]], dict[int, int]]:
+    """Match and score a chunk of targets: the per-instance errors (``PoseMetrics.errors``), and
+    the BOP19 hits and target counts per object."""
+    c = _CTX
+    objects, scenes, estimates, root, split, tgt_path = c["objects"], c["scenes"], c["estimates"], c["root"], c["split"], c["tgt_path"]
+    metric = PoseMetrics(objects, image_width=c["image_width"], bop19=False)  # the BOP19 recalls need BOP's own matching, below
+    th_mspd = mspd_thresholds(c["image_width"])
     bop_hits: dict[int, dict[str, np.ndarray]] = {}
     bop_n: dict[int, int] = defaultdict(int)
-    clock.lap("models")
-    scenes: dict[int, tuple[dict, dict]] = {}
-    for sid in sorted({t["scene_id"] for t in tgts}):
-        sdir = root / split / f"{sid:06d}"
-        scenes[sid] = (bop_io.load_scene_gt(sdir / "scene_gt.json"), bop_io.load_scene_camera(sdir / "scene_camera.json"))
-    clock.lap("gt")
-    for t in _progress(tgts, progress, "evaluating targets"):
+    for t in tgts:
         sid, iid, oid, count = t["scene_id"], t["im_id"], t["obj_id"], t["inst_count"]
         scene_gt, scene_cam = scenes[sid]
         if iid not in scene_gt or iid not in scene_cam:
@@ -243,6 +162,124 @@ def evaluate_bop_results(
         gt_rows += free[: count - len(ests)]
         rows = torch.as_tensor(gt_rows)
         metric.update(torch.full((count,), oid), R_pred, t_pred, R_gt[rows], t_gt[rows], K.expand(count, 3, 3), valid)
+    return metric.errors(), bop_hits, dict(bop_n)
+
+
+def _add_bop19_recalls(summary: dict, hits: dict[int, dict[str, np.ndarray]], n: dict[int, int]) -> None:
+    """``ar_mssd``, ``ar_mspd`` and ``ar`` in percent per object, and pooled over all targets
+    in ``mean`` (BOP's dataset score)."""
+    tot = {"mssd": 0.0, "mspd": 0.0}
+    for oid, h in hits.items():
+        row = summary["per_object"].setdefault(str(oid), {})
+        for k in ("mssd", "mspd"):
+            row[f"ar_{k}"] = 100.0 * float(h[k].mean()) / n[oid] if n[oid] else 0.0
+            tot[k] += float(h[k].mean())
+        row["ar"] = (row["ar_mssd"] + row["ar_mspd"]) / 2
+    total = sum(n.values())
+    if total:
+        summary["mean"]["ar_mssd"], summary["mean"]["ar_mspd"] = 100.0 * tot["mssd"] / total, 100.0 * tot["mspd"] / total
+        summary["mean"]["ar"] = (summary["mean"]["ar_mssd"] + summary["mean"]["ar_mspd"]) / 2
+
+
+def _progress(items, show: bool, what: str, total: int | None = None):
+    if not show:
+        return items
+    from rich.progress import track
+
+    return track(items, description=what, transient=True, total=total)
+
+
+def evaluate_bop_results(
+    root: str | Path,
+    results: str | Path,
+    dataset: str | None = None,
+    targets: str | Path | None = None,
+    split: str | None = None,
+    models_dir: str = "models_eval",
+    progress: bool = False,
+    timings: dict[str, float] | None = None,
+    workers: int = 1,
+) -> dict:
+    """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets",
+    "warnings"}``.
+
+    ``dataset`` (``lmo``, ``ycbv``, ``synth``) gives the object names and the ADD-S set; ``None``
+    takes them from ``models_info.json`` (the objects with symmetries are the ADD-S set).
+    Estimates of objects that are not among the targets' objects, and exact duplicate rows, are
+    reported in ``warnings`` (and logged), never dropped silently.
+
+    ``workers > 1`` scores chunks of the targets in that many forked processes (same result).
+    ``progress`` shows a progress bar over the targets; ``timings``, if given, receives the
+    seconds spent per stage (targets, results, models, gt, matching + errors, summary).
+    """
+    clock = _StageClock(timings)
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"--root {root}: not a directory (expected a BOP dataset with models_eval/ and {split or 'test'}/)")
+    ds = get_dataset_info(dataset) if dataset else None
+    split = split or (ds.test_split if ds else "test")
+    tgt_path = Path(targets) if targets else root / "test_targets_bop19.json"
+    tgts = load_targets(tgt_path, root, split)
+    clock.lap("targets")
+    estimates: dict[tuple[int, int, int], list[bop_io.BOPResult]] = defaultdict(list)
+    obj_ids = sorted({t["obj_id"] for t in tgts})
+    rows = bop_io.load_bop_results(results)
+    seen: set[tuple] = set()
+    unknown: dict[int, int] = defaultdict(int)
+    duplicates = 0
+    for r in rows:
+        if r.obj_id not in obj_ids:
+            unknown[r.obj_id] += 1
+            continue
+        key = (r.scene_id, r.im_id, r.obj_id, r.score, tuple(np.round(r.R, 9).ravel()), tuple(np.round(r.t, 9)))
+        duplicates += key in seen
+        seen.add(key)
+        estimates[(r.scene_id, r.im_id, r.obj_id)].append(r)
+    warnings = []
+    if unknown:
+        warnings.append(f"{results}: {sum(unknown.values())} estimates of objects {sorted(unknown)} that no target has (the targets' objects are {obj_ids}); ignored")
+    if duplicates:
+        warnings.append(f"{results}: {duplicates} rows repeat another row exactly (each counts as its own estimate, as in the BOP toolkit)")
+    for w in warnings:
+        log.warning(w)
+    clock.lap("results")
+    if ds is not None:
+        symmetric, names = set(ds.symmetric), ds.names
+    else:
+        info = bop_io.load_models_info(root / models_dir / "models_info.json")
+        symmetric = {o for o in obj_ids if o in info and (len(info[o]["symmetries_discrete"]) or len(info[o]["symmetries_continuous"]))}
+        names = {}
+    objects = _object_models(root, models_dir, obj_ids, symmetric, names)
+    image_width = bop_io.dataset_image_width(root)
+    clock.lap("models")
+    scenes: dict[int, tuple[dict, dict]] = {}
+    for sid in sorted({t["scene_id"] for t in tgts}):
+        sdir = root / split / f"{sid:06d}"
+        scenes[sid] = (bop_io.load_scene_gt(sdir / "scene_gt.json"), bop_io.load_scene_camera(sdir / "scene_camera.json"))
+    clock.lap("gt")
+    _CTX.update(objects=objects, scenes=scenes, estimates=estimates, root=root, split=split, tgt_path=tgt_path, image_width=image_width)
+    n_chunks = max(1, min(len(tgts), 8 * workers if workers > 1 else (50 if progress else 1)))
+    chunks = [tgts[i * len(tgts) // n_chunks : (i + 1) * len(tgts) // n_chunks] for i in range(n_chunks)]
+    if workers > 1:
+        import multiprocessing as mp
+
+        with mp.get_context("fork").Pool(workers) as pool:
+            parts = list(_progress(pool.imap(_evaluate_targets, chunks), progress, "evaluating targets", total=len(chunks)))
+    else:
+        parts = [_evaluate_targets(ch) for ch in _progress(chunks, progress, "evaluating targets")]
+    _CTX.clear()
+    metric = PoseMetrics(objects, image_width=image_width, bop19=False)
+    bop_hits: dict[int, dict[str, np.ndarray]] = {}
+    bop_n: dict[int, int] = defaultdict(int)
+    for errors, hits, n in parts:
+        for k, v in errors.items():
+            getattr(metric, k).append(v)
+        for oid, h in hits.items():
+            acc = bop_hits.setdefault(oid, {"mssd": np.zeros_like(h["mssd"]), "mspd": np.zeros_like(h["mspd"])})
+            acc["mssd"] += h["mssd"]
+            acc["mspd"] += h["mspd"]
+        for oid, k in n.items():
+            bop_n[oid] += k
     clock.lap("matching + errors")
     out = metric.compute()
     _add_bop19_recalls(out, bop_hits, bop_n)
@@ -297,9 +334,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--split", default=None, help="test split folder (default: test)")
     p.add_argument("--models-dir", default="models_eval")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--workers", type=int, default=1, help="processes scoring the targets (default 1)")
     a = p.parse_args(argv)
     try:
-        summary = evaluate_bop_results(a.root, a.results, a.dataset, a.targets, a.split, a.models_dir, progress=not a.no_progress)
+        summary = evaluate_bop_results(a.root, a.results, a.dataset, a.targets, a.split, a.models_dir, progress=not a.no_progress, workers=a.workers)
     except (bop_io.BOPFormatError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

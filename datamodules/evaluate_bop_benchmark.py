@@ -115,6 +115,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keep", default=None, help="generate the set into this directory (kept) instead of a temporary one")
     p.add_argument("--images", type=int, default=200)
     p.add_argument("--vertices", type=int, default=2500, help="about this many model points per object")
+    p.add_argument("--workers", type=int, default=1, help="processes of evaluate_bop (--workers)")
     a = p.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(a.keep or tmp)
@@ -123,12 +124,13 @@ def main(argv: list[str] | None = None) -> int:
         t_gen = time.perf_counter() - t0
         stages: dict[str, float] = {}
         t0 = time.perf_counter()
-        summary = evaluate_bop_results(root, root / "results.csv", "lmo", progress=False, timings=stages)
+        summary = evaluate_bop_results(root, root / "results.csv", "lmo", progress=False, timings=stages, workers=a.workers)
         total = time.perf_counter() - t0
     out = {
         "set": counts,
         "generate_s": round(t_gen, 2),
         "evaluate_s": round(total, 2),
+        "workers": a.workers,
         "stages_s": {k: round(v, 3) for k, v in stages.items()},
         "mean_ad_0.1d": summary["mean"]["ad_0.1d"],
         "cpus": os.cpu_count(),

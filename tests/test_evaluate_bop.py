@@ -82,3 +82,13 @@ def test_evaluate_bop_clear_errors(tmp_path, capsys):
     (tmp_path / "models_eval" / "obj_000010.ply").unlink()
     with pytest.raises(bop_io.BOPFormatError, match="obj_000010.ply"):
         evaluate_bop_results(tmp_path, tmp_path / "res.csv", "lmo")
+
+
+def test_evaluate_bop_with_workers_gives_the_same_scores(tmp_path):
+    from datamodules.evaluate_bop_benchmark import make_bop_sized_set
+
+    make_bop_sized_set(tmp_path, images=6, vertices=300)
+    one = evaluate_bop_results(tmp_path, tmp_path / "results.csv", "lmo")
+    two = evaluate_bop_results(tmp_path, tmp_path / "results.csv", "lmo", workers=2, progress=True)
+    assert one["per_object"] == two["per_object"] and one["mean"] == two["mean"]
+    assert one["mean"]["n"] > 30 and 0 < one["mean"]["ar"] < 100
