@@ -68,6 +68,36 @@ def test_a_run_of_nan_steps_stops_with_a_clear_error(tmp_path):
         _fit(model, tmp_path, steps=6)
 
 
+class NaNGradient(PnPStage):
+    """A PnP stage whose loss is finite but whose gradient is NaN on the steps in ``bad``."""
+
+    def __init__(self, bad, **kw):
+        super().__init__(**kw)
+        self.bad, self.calls = bad, 0
+
+    def training_losses(self, batch):
+        terms = super().training_losses(batch)
+        if self.bad is None or self.calls in self.bad:
+            terms["loss"] = terms["loss"] * 1.0
+            terms["loss"].register_hook(lambda g: g * float("nan"))  # NaN in the backward only: the loss stays finite
+        self.calls += 1
+        return terms
+
+
+def test_a_nan_gradient_with_a_finite_loss_skips_the_step(tmp_path):
+    torch.manual_seed(0)
+    objects = SphereDataModule(num_train=1).objects
+    model = NaNGradient({1}, head=PointNetPnP(hidden=16, fc=(32,)), objects=objects, optimizer=lambda params: torch.optim.Adam(params, 1e-3))
+    _fit(model, tmp_path, steps=4)
+    assert model.skipped_steps == 1
+    state = torch.load(tmp_path / "last.ckpt", weights_only=True)["state_dict"]
+    assert all(torch.isfinite(v).all() for v in state.values() if v.is_floating_point())
+    always = NaNGradient(None, head=PointNetPnP(hidden=16, fc=(32,)), objects=objects, optimizer=lambda params: torch.optim.Adam(params, 1e-3),
+                         max_skipped_steps=3)
+    with pytest.raises(FloatingPointError, match="gradient was non-finite 3 steps in a row"):
+        _fit(always, tmp_path / "b", steps=6)
+
+
 def test_pose_targets_reads_both_batch_layouts():
     dm = SphereDataModule(num_train=4, batch_size=4, num_hypotheses=10)
     dm.setup("fit")

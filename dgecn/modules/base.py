@@ -203,10 +203,31 @@ class PoseModule(LightningModule, abc.ABC):
                     "stopping. Try a lower model.optimizer.lr or trainer.gradient_clip_val."
                 )
             return None  # Lightning skips backward and the optimiser step
-        self._skipped_in_a_row = 0
         for k, v in terms.items():
             self.log(f"train/{k}", v.detach() if k != "loss" else v, prog_bar=k == "loss", batch_size=n)
         return loss
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        """A non-finite gradient (with a finite loss) skips the step as a non-finite loss does:
+        the gradients are dropped, so the optimiser leaves every weight (and its moments) as it
+        was, and the step is counted in ``train/skipped_steps``."""
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if not grads:  # a skipped step (non-finite loss): nothing to check, nothing to reset
+            return
+        if bool(torch.stack([torch.isfinite(g).all() for g in grads]).all()):
+            self._skipped_in_a_row = 0  # a good step ends a run of skipped ones
+            return
+        bad = [name for name, p in self.named_parameters() if p.grad is not None and not bool(torch.isfinite(p.grad).all())]
+        for p in self.parameters():
+            p.grad = None
+        self.skipped_steps += 1
+        self._skipped_in_a_row += 1
+        self.log("train/skipped_steps", float(self.skipped_steps))
+        if self._skipped_in_a_row >= self.max_skipped_steps:
+            raise FloatingPointError(
+                f"the gradient was non-finite {self._skipped_in_a_row} steps in a row (e.g. {bad[:3]}, step {self.global_step}); "
+                "stopping. Try a lower model.optimizer.lr or trainer.gradient_clip_val."
+            )
 
     def on_fit_start(self) -> None:
         self._fit_start = time.perf_counter()
