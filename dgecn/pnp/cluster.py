@@ -31,6 +31,7 @@ class ClusterPnP(LearnedPnPHead):
             raise ValueError(f"ClusterPnP has no network: pnp.rot_init must be 'affine', got {self.rot_init!r}")
         if self.translation == "site":
             raise ValueError("ClusterPnP has no network to regress SITE: pnp.translation must be 'lsq' or 'cluster'")
+        self.training = False  # no weights: the refinement always applies
 
     def regress(self, corr: Correspondences, frame: ClusterFrame) -> torch.Tensor:
         return frame.uv.new_zeros(corr.num_instances, 9)

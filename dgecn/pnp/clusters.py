@@ -49,7 +49,7 @@ def meanshift(
     iterations: int = 4,
     h0: float = 0.15,
     h_min: float = 0.01,
-    h_max: float = 0.15,
+    h_max: float = 0.3,
     h_gain: float = 2.5,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Mode of each set of 2D points by Gaussian mean-shift with an adaptive bandwidth.
@@ -170,7 +170,7 @@ def cluster_frame(
     iterations: int = 4,
     h0: float = 0.15,
     h_min: float = 0.01,
-    h_max: float = 0.15,
+    h_max: float = 0.3,
 ) -> ClusterFrame:
     """Robust centroids and the cluster frame of ``corr`` (see the module docstring).
 

@@ -53,6 +53,8 @@ class LearnedPnPHead(PnPHead):
     Args:
         robust_init, rot6d, rot_init, translation, refine: the options above.
         meanshift_iterations: mean-shift iterations of the robust front end.
+        meanshift_h_max: the largest mean-shift bandwidth, in RoI units (the bandwidth is 2.5x
+            the cluster's spread up to this; 0.15 clamped it for distant objects at high noise).
         refine_iterations: the most LM iterations of ``refine=gn`` (it stops when converged).
         refine_differentiable: the refined pose carries implicit-function gradients to the
             centroids (else it is detached).
@@ -68,6 +70,7 @@ class LearnedPnPHead(PnPHead):
         translation: str = "lsq",
         refine: str = "none",
         meanshift_iterations: int = 4,
+        meanshift_h_max: float = 0.3,
         refine_iterations: int = 10,
         refine_differentiable: bool = True,
     ) -> None:
@@ -79,14 +82,17 @@ class LearnedPnPHead(PnPHead):
         self.refine = check_choice("refine", refine, REFINES)
         if meanshift_iterations < 1 or refine_iterations < 1:
             raise ValueError(f"pnp.meanshift_iterations and pnp.refine_iterations must be >= 1, got {meanshift_iterations}, {refine_iterations}")
+        if not 0 < meanshift_h_max <= 1:
+            raise ValueError(f"pnp.meanshift_h_max must be in (0, 1] (RoI units), got {meanshift_h_max}")
         self.meanshift_iterations, self.refine_iterations = meanshift_iterations, refine_iterations
+        self.meanshift_h_max = meanshift_h_max
         self.refine_differentiable = refine_differentiable
 
     def pose_output(self, in_dim: int) -> PoseOutput:
         return PoseOutput(in_dim, self.rot_init, self.translation)
 
     def frame(self, corr: Correspondences) -> ClusterFrame:
-        return cluster_frame(corr, self.robust_init, self.meanshift_iterations)
+        return cluster_frame(corr, self.robust_init, self.meanshift_iterations, h_max=self.meanshift_h_max)
 
     @abc.abstractmethod
     def regress(self, corr: Correspondences, frame: ClusterFrame) -> torch.Tensor:

@@ -3,6 +3,7 @@
 # prior, closed-form translation. Every key is a command-line ablation, e.g. pnp.rot6d=cols.
 robust_init: meanshift     # meanshift | none: robust cluster centres and memberships, or plain means
 meanshift_iterations: 4
+meanshift_h_max: 0.3       # largest mean-shift bandwidth (RoI units); 2.5 x the cluster's spread below it
 rot6d: rows                # rows | cols: the 6D rotation read as the first two rows or columns
 rot_init: affine           # affine | none: add the weak-perspective rotation fitted to the centres
 translation: lsq           # lsq | cluster | site: least squares given R, the cluster frame, or SITE
