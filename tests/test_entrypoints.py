@@ -276,7 +276,7 @@ def test_metrics_json_fit_block_holds_the_best_checkpoints_validation(tmp_path):
     best = m["fit"]["best"]
     assert best["checkpoint"] == m["best_ckpt"] and best["monitor"] == "val/add_mean"
     assert best["add_mean"] == pytest.approx(best["score"], rel=1e-5)  # the row of the epoch that was tested
-    assert best["add_mean"] <= m["fit"]["last_val"]["val/add_mean"] + 1e-9
+    assert best["add_mean"] <= m["fit"]["last_val"]["val/add_mean"] * (1 + 1e-6)  # logged values are float32
 
 
 def test_a_sweep_on_the_submitit_local_launcher_writes_its_table(tmp_path):
