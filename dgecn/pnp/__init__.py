@@ -1,6 +1,6 @@
 """PnP heads: one interface (``PnPHead.forward(corr) -> PoseEstimate``), one module per head."""
 
-from .base import PnPHead, PoseEstimate, decode_allo6d_site
+from .base import PnPHead, PoseEstimate
 from .learned import LearnedPnPHead
 from .bpnp import BPnP, bpnp_solve
 from .cluster import ClusterPnP
@@ -23,7 +23,6 @@ __all__ = [
     "RansacEPnP",
     "RansacParams",
     "bpnp_solve",
-    "decode_allo6d_site",
     "solve_ransac_epnp",
     "splat_hypotheses",
 ]

@@ -9,9 +9,8 @@ import torch
 from torch import nn
 
 from ..extractors.base import Correspondences
-from ..geometry import allocentric_to_egocentric, rot6d_to_matrix, site_decode
 
-__all__ = ["PoseEstimate", "PnPHead", "decode_allo6d_site"]
+__all__ = ["PoseEstimate", "PnPHead"]
 
 
 @dataclass
@@ -47,18 +46,3 @@ class PnPHead(nn.Module, abc.ABC):
     @property
     def has_weights(self) -> bool:
         return any(p.requires_grad for p in self.parameters())
-
-
-def decode_allo6d_site(rot6d: torch.Tensor, site: torch.Tensor, corr: Correspondences) -> tuple[torch.Tensor, torch.Tensor]:
-    """Turn a learned head's raw outputs into an egocentric pose.
-
-    Args:
-        rot6d: ``(N, 6)`` allocentric rotation, 6D representation.
-        site: ``(N, 3)`` SITE ``(delta_x, delta_y, delta_z)`` relative to the RoI of ``corr``.
-
-    Returns:
-        ``R (N, 3, 3)`` egocentric, ``t (N, 3)`` metres.
-    """
-    t = site_decode(site, corr.K, corr.roi_center, corr.roi_scale, corr.site_out_res)
-    R = allocentric_to_egocentric(rot6d_to_matrix(rot6d), t)
-    return R, t
