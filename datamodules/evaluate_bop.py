@@ -105,7 +105,12 @@ class _StageClock:
         self.t = now
 
 
-_CTX: dict[str, Any] = {}  # the evaluation's read-only context, inherited by forked workers
+_CTX: dict[str, Any] = {}  # the evaluation's read-only context (sent once to each worker)
+
+
+def _init_worker(ctx: dict[str, Any]) -> None:
+    torch.set_num_threads(1)
+    _CTX.update(ctx)
 
 
 def _evaluate_targets(tgts: list[dict]) -> tuple[dict[str, torch.Tensor], dict[int, dict[str, np.ndarray]], dict[int, int]]:
@@ -208,7 +213,7 @@ def evaluate_bop_results(
     Estimates of objects that are not among the targets' objects, and exact duplicate rows, are
     reported in ``warnings`` (and logged), never dropped silently.
 
-    ``workers > 1`` scores chunks of the targets in that many forked processes (same result).
+    ``workers > 1`` scores chunks of the targets in that many worker processes (same result).
     ``progress`` shows a progress bar over the targets; ``timings``, if given, receives the
     seconds spent per stage (targets, results, models, gt, matching + errors, summary).
     """
@@ -263,7 +268,8 @@ def evaluate_bop_results(
     if workers > 1:
         import multiprocessing as mp
 
-        with mp.get_context("fork").Pool(workers) as pool:
+        # spawn, not fork: a forked child of a process whose OpenMP pool is running (torch) can hang
+        with mp.get_context("spawn").Pool(workers, initializer=_init_worker, initargs=(dict(_CTX),)) as pool:
             parts = list(_progress(pool.imap(_evaluate_targets, chunks), progress, "evaluating targets", total=len(chunks)))
     else:
         parts = [_evaluate_targets(ch) for ch in _progress(chunks, progress, "evaluating targets")]
