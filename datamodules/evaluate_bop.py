@@ -277,9 +277,10 @@ def evaluate_bop_results(
     metric = PoseMetrics(objects, image_width=image_width, bop19=False)
     bop_hits: dict[int, dict[str, np.ndarray]] = {}
     bop_n: dict[int, int] = defaultdict(int)
+    errors_all: dict[str, list[torch.Tensor]] = defaultdict(list)
     for errors, hits, n in parts:
         for k, v in errors.items():
-            getattr(metric, k).append(v)
+            errors_all[k].append(v)
         for oid, h in hits.items():
             acc = bop_hits.setdefault(oid, {"mssd": np.zeros_like(h["mssd"]), "mspd": np.zeros_like(h["mspd"])})
             acc["mssd"] += h["mssd"]
@@ -287,7 +288,7 @@ def evaluate_bop_results(
         for oid, k in n.items():
             bop_n[oid] += k
     clock.lap("matching + errors")
-    out = metric.compute()
+    out = metric.summarize({k: torch.cat(v) for k, v in errors_all.items()})
     _add_bop19_recalls(out, bop_hits, bop_n)
     clock.lap("summary")
     return {

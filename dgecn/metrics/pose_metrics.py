@@ -113,7 +113,11 @@ class PoseMetrics(Metric):
         return out
 
     def compute(self) -> dict:
-        e = self.errors()
+        return self.summarize(self.errors())
+
+    def summarize(self, e: dict[str, torch.Tensor]) -> dict:
+        """``compute``'s summary of per-instance errors given as ``errors()`` returns them (e.g.
+        gathered from worker processes by ``evaluate_bop``)."""
         out = summarize_pose_errors(
             e["obj_id"],
             e["err_ad"],
