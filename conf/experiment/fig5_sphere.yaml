@@ -1,7 +1,7 @@
 # @package _global_
 # The paper's Fig. 5 on the sphere benchmark: every PnP head, ADD error against noise at 10 %
 # and 30 % outliers.
-#   python train.py -m experiment=fig5_sphere                 # profile=cpu, ~60 min on 2 cores
+#   python train.py -m experiment=fig5_sphere                 # profile=cpu, ~22 min on 2 cores
 #   python train.py -m experiment=fig5_sphere profile=paper   # 20K samples, 200 epochs, GPU
 # At the end the SweepTableWriter callback reads each job's metrics.json and writes fig5.csv,
 # fig5.md and fig5.png into the sweep directory.
@@ -16,7 +16,7 @@ callbacks:
 hydra:
   sweeper:
     params:
-      pnp: oracle,ransac_epnp,ransac_epnp_opencv,bpnp,pointnet,patch,dgpnp
+      pnp: oracle,ransac_epnp,ransac_epnp_opencv,cluster,bpnp,pointnet,patch,dgpnp
   callbacks:
     fig5_table:
       _target_: callbacks.sweep_tables.SweepTableWriter
