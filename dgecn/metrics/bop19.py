@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..geometry import project, transform
+from .functional import min_over_symmetries
 
 __all__ = ["MSSD_FRACTIONS", "MSPD_PIXELS", "match_counts", "mspd", "mspd_thresholds", "mssd", "mssd_thresholds", "recall_at"]
 
@@ -40,12 +40,6 @@ def mssd_thresholds(diameter: float) -> np.ndarray:
 def mspd_thresholds(image_width: float) -> np.ndarray:
     """``(10,)`` pixels (BOP scales them by ``image width / 640``)."""
     return np.asarray(MSPD_PIXELS, dtype=np.float64) * (image_width / 640.0)
-
-
-def _chunked_min_over_symmetries(B: int, S: int, N: int, fn, max_elements: int) -> torch.Tensor:
-    chunk = max(1, max_elements // max(1, S * N))
-    out = [fn(slice(s, s + chunk)) for s in range(0, B, chunk)]
-    return torch.cat(out) if out else torch.zeros(0, dtype=torch.float64)
 
 
 def mssd(
@@ -67,14 +61,7 @@ def mssd(
     Returns:
         ``(B,)`` metres.
     """
-    p_pred = transform(points, R_pred, t_pred)  # (B, N, 3)
-    sym_points = points @ sym_R.transpose(1, 2) + sym_t[:, None]  # (S, N, 3)
-
-    def fn(sl: slice) -> torch.Tensor:
-        p_gt = torch.einsum("bij,snj->bsni", R_gt[sl], sym_points) + t_gt[sl, None, None]
-        return (p_pred[sl, None] - p_gt).norm(dim=-1).amax(-1).amin(-1)
-
-    return _chunked_min_over_symmetries(R_gt.shape[0], sym_R.shape[0], points.shape[0], fn, max_elements)
+    return min_over_symmetries(R_pred, t_pred, R_gt, t_gt, points, sym_R, sym_t, reduce="max", max_elements=max_elements)
 
 
 def mspd(
@@ -89,14 +76,7 @@ def mspd(
     max_elements: int = 1 << 23,
 ) -> torch.Tensor:
     """MSPD; ``K (B, 3, 3)``, the rest as ``mssd``. Returns ``(B,)`` pixels."""
-    uv_pred = project(transform(points, R_pred, t_pred), K)  # (B, N, 2)
-    sym_points = points @ sym_R.transpose(1, 2) + sym_t[:, None]
-
-    def fn(sl: slice) -> torch.Tensor:
-        cam = torch.einsum("bij,snj->bsni", R_gt[sl], sym_points) + t_gt[sl, None, None]
-        return (uv_pred[sl, None] - project(cam, K[sl, None])).norm(dim=-1).amax(-1).amin(-1)
-
-    return _chunked_min_over_symmetries(R_gt.shape[0], sym_R.shape[0], points.shape[0], fn, max_elements)
+    return min_over_symmetries(R_pred, t_pred, R_gt, t_gt, points, sym_R, sym_t, K=K, reduce="max", max_elements=max_elements)
 
 
 def match_counts(errors: np.ndarray, thresholds: np.ndarray) -> np.ndarray:

@@ -18,6 +18,7 @@ __all__ = [
     "PointIndex",
     "proj",
     "proj_sym",
+    "min_over_symmetries",
     "auc_vocap",
     "auc_thresholds",
     "summarize_pose_errors",
@@ -148,16 +149,51 @@ def proj_sym(
     Returns:
         ``(B,)`` pixels.
     """
+    return min_over_symmetries(R_pred, t_pred, R_gt, t_gt, points, sym_R, sym_t, K=K, reduce="mean", max_elements=max_elements)
+
+
+def min_over_symmetries(
+    R_pred: torch.Tensor,
+    t_pred: torch.Tensor,
+    R_gt: torch.Tensor,
+    t_gt: torch.Tensor,
+    points: torch.Tensor,
+    sym_R: torch.Tensor,
+    sym_t: torch.Tensor,
+    K: torch.Tensor | None = None,
+    reduce: str = "mean",
+    max_elements: int = 1 << 24,
+) -> torch.Tensor:
+    """``min_S reduce_x |f(P_est x) - f(P_gt S x)|`` over the symmetries ``S``: the shared core
+    of the symmetric REP (``K``, mean), MSPD (``K``, max) and MSSD (no ``K``, max).
+
+    ``f`` projects with ``K (B, 3, 3)`` when given (pixels), else is the identity (metres).
+    Computed in chunks of instances so that at most about ``max_elements`` points are held at
+    once (continuous symmetries give hundreds of GT poses).
+
+    Args:
+        R_pred, t_pred, R_gt, t_gt: ``(B, 3, 3)``, ``(B, 3)`` metres; points: ``(N, 3)``;
+        sym_R: ``(S, 3, 3)``, sym_t: ``(S, 3)`` metres (identity included); reduce: ``mean`` | ``max``.
+
+    Returns:
+        ``(B,)``.
+    """
+    if reduce not in ("mean", "max"):
+        raise ValueError(f"reduce must be 'mean' or 'max', got {reduce!r}")
     S, N = sym_R.shape[0], points.shape[0]
-    uv_pred = project(transform(points, R_pred, t_pred), K)  # (B, N, 2), the same for every symmetry
+    p_pred = transform(points, R_pred, t_pred)  # (B, N, 3), the same for every symmetry
+    if K is not None:
+        p_pred = project(p_pred, K)
     sym_points = points @ sym_R.transpose(1, 2) + sym_t[:, None]  # (S, N, 3): S_R p + S_t
     chunk = max(1, max_elements // max(1, S * N))
     out = []
     for s in range(0, R_gt.shape[0], chunk):
         sl = slice(s, s + chunk)
-        cam = torch.einsum("bij,snj->bsni", R_gt[sl], sym_points) + t_gt[sl, None, None]  # (b, S, N, 3)
-        uv_gt = project(cam, K[sl, None])
-        e = (uv_pred[sl, None] - uv_gt).norm(dim=-1).mean(-1)  # (b, S)
+        p_gt = torch.einsum("bij,snj->bsni", R_gt[sl], sym_points) + t_gt[sl, None, None]  # (b, S, N, 3)
+        if K is not None:
+            p_gt = project(p_gt, K[sl, None])
+        d = (p_pred[sl, None] - p_gt).norm(dim=-1)  # (b, S, N)
+        e = d.mean(-1) if reduce == "mean" else d.amax(-1)
         out.append(e.min(dim=-1).values)
     return torch.cat(out) if out else R_gt.new_zeros(0)
 
