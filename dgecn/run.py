@@ -216,8 +216,7 @@ def check_output_dir(path: str | Path, min_free_mb: float = 200.0) -> None:
     p = Path(path)
     try:
         p.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=p, prefix=".write_test_"):
-            pass
+        tempfile.NamedTemporaryFile(dir=p, prefix=".write_test_").close()  # created and removed
     except OSError as e:
         raise PermissionError(f"paths.output_dir={p}: not writable ({e.strerror}); set hydra.run.dir=<a writable folder>") from None
     free_mb = shutil.disk_usage(p).free / 2**20

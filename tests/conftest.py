@@ -44,3 +44,21 @@ def fit_fixed_batch(head, batch: dict, steps: int, lr: float) -> tuple[float, fl
         loss.backward()
         opt.step()
     return first, loss.item()
+
+
+@pytest.fixture(scope="module")
+def root(tmp_path_factory):
+    """The tiny generated synth dataset (one per test session)."""
+    from .synth_fixture import tiny_synth_root
+
+    return tiny_synth_root(tmp_path_factory)
+
+
+@pytest.fixture
+def copy(root, tmp_path):
+    """A writable copy of it, for tests that corrupt files."""
+    import shutil
+
+    dst = tmp_path / "ds"
+    shutil.copytree(root, dst)
+    return dst

@@ -1,7 +1,6 @@
 """Bad input, gathered: every case must fail with a message that names the file or option and
 what was expected (README "Bad input"). Cases tested elsewhere are cited in README too."""
 
-import shutil
 import subprocess
 import sys
 
@@ -25,19 +24,6 @@ from dgecn.run import check_checkpoint
 
 from .bop_fixture import make_tiny_bop
 from .conftest import ROOT
-from .synth_fixture import tiny_synth_root
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return tiny_synth_root(tmp_path_factory)
-
-
-@pytest.fixture
-def copy(root, tmp_path):
-    dst = tmp_path / "ds"
-    shutil.copytree(root, dst)
-    return dst
 
 
 def objects():

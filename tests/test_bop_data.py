@@ -18,19 +18,6 @@ from dgecn.extractors import SimulatedExtractor
 from dgecn.pnp import RansacEPnP
 
 from .conftest import ROOT
-from .synth_fixture import tiny_synth_root
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return tiny_synth_root(tmp_path_factory)
-
-
-@pytest.fixture
-def copy(root, tmp_path):
-    dst = tmp_path / "ds"
-    shutil.copytree(root, dst)
-    return dst
 
 
 def test_crop_and_k_crop_agree():

@@ -73,12 +73,9 @@ def meanshift(
     if iterations < 1:
         raise ValueError(f"pnp.meanshift_iterations must be >= 1, got {iterations}")
     with torch.no_grad():
-        c = _weighted_median(x, w)
-    c = c + 0.0 * x[:, :1, :].sum(1)  # keep the graph connected when there is a single iteration
+        c = _weighted_median(x, w)  # the start; every iteration recomputes c from x and w
     h = (h0 * scale).clamp_min(1e-6)
     lo, hi = h_min * scale, h_max * scale
-    sigma = h / h_gain
-    k = w
     for _ in range(iterations):
         d2 = (x - c[:, None]).square().sum(-1)
         k = w * torch.exp(-d2 / (2 * h[:, None].square()))
