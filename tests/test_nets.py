@@ -1,4 +1,4 @@
-"""Image networks: the torchvision-compatible ResNet backbones."""
+"""Image networks: the torchvision-compatible ResNet backbones and EfficientNet-Lite0."""
 
 import pytest
 import torch
@@ -76,3 +76,48 @@ def test_backbone_weights_option_loads_a_file_and_names_the_problems(tmp_path):
         load_backbone_weights(SimpleNamespace(extractor=SimpleNamespace(backbone=ResNet(18), backbone_weights=str(junk))))
     with pytest.raises(BackboneWeightsError, match=r"extractor\.backbone\.weights=.*width 0\.5.*shape mismatches"):
         load_backbone_weights(SimpleNamespace(extractor=SimpleNamespace(backbone=ResNet(18, width=0.5), backbone_weights=str(path))))
+
+
+# ------------------------------------------------------------------ EfficientNet-Lite0
+def test_efficientnet_lite0_features_strides_and_the_tf_same_padding():
+    from dgecn.nets import EfficientNetLite0
+    from dgecn.nets.efficientnet import SameConv2d
+
+    m = EfficientNetLite0().eval()
+    assert m.channels == (24, 40, 112, 320) and len(m._blocks) == 16
+    feats = m(torch.zeros(2, 3, 96, 128))
+    assert [tuple(f.shape) for f in feats] == [(2, c, 96 // s, 128 // s) for c, s in zip(m.channels, m.strides)]
+    # TF "SAME": a 3x3 stride-2 conv on an even input pads 0 before and 1 after (odd: 1 and 1)
+    torch.manual_seed(0)
+    conv = SameConv2d(2, 3, 3, 2, bias=False)
+    for h, pads in ((8, (0, 1, 0, 1)), (7, (1, 1, 1, 1))):
+        x = torch.randn(1, 2, h, h)
+        ref = torch.nn.functional.conv2d(torch.nn.functional.pad(x, pads), conv.weight, stride=2)
+        assert conv(x).shape[-1] == -(-h // 2) and torch.allclose(conv(x), ref)
+
+
+def test_efficientnet_lite0_loads_the_packaged_imagenet_weights_strictly(tmp_path):
+    from types import SimpleNamespace
+
+    from dgecn.nets import EfficientNetLite0, build_backbone
+    from dgecn.run import load_backbone_weights, packaged_weights_path
+
+    path = packaged_weights_path("efficientnet_lite0")  # installed by the [dev] / [pretrained] extra
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    ext = SimpleNamespace(backbone=EfficientNetLite0(), backbone_weights="package", backbone_name="efficientnet_lite0")
+    load_backbone_weights(SimpleNamespace(extractor=ext))
+    own = ext.backbone.state_dict()
+    assert torch.equal(own["_blocks.15._project_conv.weight"], state["_blocks.15._project_conv.weight"])
+    assert torch.equal(own["_bn0.running_var"], state["_bn0.running_var"])  # the ImageNet statistics came too
+    assert set(state) - set(own) == {k for k in state if k.startswith(("_conv_head.", "_bn1.", "_fc."))}
+    broken = {k: v for k, v in state.items() if k != "_blocks.3._depthwise_conv.weight"}
+    with pytest.raises(BackboneWeightsError, match=r"lite\.pth does not fit EfficientNet-Lite0; missing keys \(1\): _blocks\.3\._depthwise_conv\.weight"):
+        EfficientNetLite0().load_pretrained_state_dict(broken, source="lite.pth")
+    with pytest.raises(BackboneWeightsError, match="missing keys"):  # a ResNet file is not a Lite0 file
+        EfficientNetLite0().load_pretrained_state_dict(ResNet(18).state_dict())
+    with pytest.raises(ValueError, match="only efficientnet_lite0 ships its weights"):
+        packaged_weights_path("resnet")
+    with pytest.raises(ValueError, match=r"backbone\.name must be one of \['resnet', 'efficientnet_lite0'\], got 'vgg'"):
+        build_backbone("vgg")
+    with pytest.raises(ValueError, match=r"efficientnet_lite0 takes no \['width'\]"):
+        build_backbone("efficientnet_lite0", width=0.5)

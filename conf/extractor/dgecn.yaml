@@ -1,14 +1,14 @@
 # DGECN's extractor (paper 3.1-3.3): shared ResNet, FCN segmentation -> instances, depth net with
 # the DRN, KFA, dense fusion, per-cell keypoint offsets + confidences -> top-M hypotheses.
 # A partial: the model builds it for the dataset's objects.
+defaults:
+  - backbone: resnet       # extractor/backbone=resnet|efficientnet_lite0
+  - _self_
+
 _target_: dgecn.extractors.DGECNExtractor
 _partial_: true
 num_groups: 9             # the FPS keypoints + the centre (data.num_keypoints + 1)
 num_hypotheses: 64        # per keypoint, handed to the PnP head
-backbone:
-  depth: 18               # 18 | 34 | 50 (torchvision names)
-  width: 0.5              # channel multiplier (1 = torchvision; profile=paper)
-  weights: null           # a local torchvision ResNet state-dict file (.pth), loaded strictly (needs width 1)
 fpn_channels: 64
 roi_size: 128             # zoom-in crop (pixels) ...
 out_size: 32              # ... and its correspondence grid (roi_size / 4)

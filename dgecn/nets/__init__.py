@@ -1,12 +1,17 @@
-"""Image networks of the extractors: backbone, FPN, depth net + DRN, segmentation, KFA."""
+"""Image networks of the extractors: backbones (ResNet, EfficientNet-Lite0), FPN, depth net + DRN, segmentation, KFA."""
 
+from .backbones import BACKBONES, build_backbone
 from .depth import DepthDecoder, DepthNet, disparity_to_depth, drn_refine
+from .efficientnet import EfficientNetLite0
 from .fpn import FPNDecoder
 from .kfa import KNNFeatureAggregation
 from .resnet import RESNET_LAYERS, BackboneWeightsError, BasicBlock, Bottleneck, ResNet
 from .segmentation import SegmentationHead, instances_from_segmentation
 
 __all__ = [
+    "BACKBONES",
+    "EfficientNetLite0",
+    "build_backbone",
     "RESNET_LAYERS",
     "BackboneWeightsError",
     "BasicBlock",

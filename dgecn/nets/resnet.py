@@ -158,3 +158,5 @@ class ResNet(nn.Module):
             for k, v in given.items():
                 own[k].copy_(v)
         return ignored
+
+    load_pretrained_state_dict = load_torchvision_state_dict  # the interface every backbone shares
