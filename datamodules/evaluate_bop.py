@@ -3,10 +3,11 @@
     dgecn-evaluate-bop --root DATASET --results RESULTS.csv [--dataset lmo|ycbv|synth] --out DIR
     python -m datamodules.evaluate_bop ...       (the same)
 
-Needs only RGB-free files: ``models_eval/`` (+ ``models_info.json``), and per test scene
-``scene_gt.json`` and ``scene_camera.json``, plus the targets (``test_targets_bop19.json`` or
-``--targets FILE``: a BOP targets JSON, or a keyframe list with one ``SCENE/IMAGE`` per line such
-as PoseCNN's 2949 YCB-V keyframes).
+Needs ``models_eval/`` (+ ``models_info.json``), and per test scene ``scene_gt.json`` and
+``scene_camera.json``, plus the targets (``test_targets_bop19.json`` or ``--targets FILE``: a BOP
+targets JSON, or a keyframe list with one ``SCENE/IMAGE`` per line such as PoseCNN's 2949 YCB-V
+keyframes). Where the split also has its depth images (``SCENE/depth/``), AR_VSD is computed
+too (each pose rendered; ``--no-vsd`` skips it).
 
 For each target (scene, image, object, ``inst_count``) the ``inst_count`` highest-scored
 estimates of that object in that image are matched greedily, in score order, to the GT
@@ -33,6 +34,7 @@ import torch
 from dgecn.geometry import symmetry_transforms
 from dgecn.metrics import RECALL_KEYS, PoseMetrics, add, adi
 from dgecn.metrics.bop19 import match_counts, mspd, mspd_thresholds, mssd, mssd_thresholds
+from dgecn.metrics.vsd import VSD_TAUS, VSD_THETAS, vsd
 from dgecn.objects import ObjectModel
 
 from . import bop_io
@@ -90,6 +92,19 @@ def _object_models(root: Path, models_dir: str, obj_ids: list[int], symmetric: s
             name=names.get(oid, str(oid)),
         )
     return objects
+
+
+def _render_meshes(root: Path, models_dir: str, obj_ids: list[int]) -> dict:
+    """The models as renderer meshes (for VSD; their colour is not used)."""
+    from .render import Mesh
+
+    out = {}
+    for oid in obj_ids:
+        m = bop_io.load_model(root / models_dir / f"obj_{oid:06d}.ply")
+        if len(m.faces) == 0:
+            raise bop_io.BOPFormatError(f"{root / models_dir / f'obj_{oid:06d}.ply'}: VSD renders the model and needs its faces; it has none")
+        out[oid] = Mesh(np.asarray(m.vertices), np.asarray(m.faces), np.zeros((len(m.vertices), 3)))
+    return out
 
 
 class _StageClock:
@@ -163,6 +178,12 @@ def _evaluate_targets(tgts: list[dict]) -> tuple[dict[str, torch.Tensor], dict[i
             e_mspd = mspd(R_all, t_all, R_g, t_g, K.expand(E * G, 3, 3), o.points, *sym).view(E, G).numpy()
             hits["mssd"] += match_counts(e_mssd, mssd_thresholds(o.diameter))
             hits["mspd"] += match_counts(e_mspd, th_mspd)
+            if c.get("vsd_delta") is not None:
+                hits.setdefault("vsd", np.zeros((len(VSD_TAUS), len(VSD_THETAS))))
+                e_vsd = _vsd_errors(sid, iid, oid, ests, R_gt.numpy(), t_gt.numpy(), K.numpy())  # (E, G, taus)
+                hits["vsd"] += np.stack([match_counts(e_vsd[:, :, k], np.asarray(VSD_THETAS)) for k in range(len(VSD_TAUS))])
+        elif c.get("vsd_delta") is not None:
+            hits.setdefault("vsd", np.zeros((len(VSD_TAUS), len(VSD_THETAS))))
         # GT instances without an estimate: failures
         gt_rows += free[: count - len(ests)]
         rows = torch.as_tensor(gt_rows)
@@ -170,20 +191,47 @@ def _evaluate_targets(tgts: list[dict]) -> tuple[dict[str, torch.Tensor], dict[i
     return metric.errors(), bop_hits, dict(bop_n)
 
 
+def _vsd_errors(sid: int, iid: int, oid: int, ests: list, R_gt: np.ndarray, t_gt: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """``(E, G, len(VSD_TAUS))`` e_VSD of every kept estimate against every GT instance: the
+    object rendered alone at each pose, against the test image's depth."""
+    c = _CTX
+    if c.get("renderer") is None:
+        from .render import make_renderer
+
+        c["renderer"] = make_renderer("auto")
+    key = (sid, iid)
+    if c.get("depth_key") != key:  # the targets come image by image: one depth image in memory
+        sdir = c["root"] / c["split"] / f"{sid:06d}"
+        c["depth_key"], c["depth"] = key, bop_io.load_depth(sdir / "depth" / f"{iid:06d}.png", c["scenes"][sid][1][iid]["depth_scale"])
+    depth_test, mesh, rend = c["depth"], c["meshes"][oid], c["renderer"]
+    size = (depth_test.shape[1], depth_test.shape[0])
+    d_gt = [rend.render([mesh], [(R, t)], K, size).depth for R, t in zip(R_gt, t_gt)]
+    d_est = [rend.render([mesh], [(np.asarray(e.R), np.asarray(e.t))], K, size).depth for e in ests]
+    diameter = c["objects"][oid].diameter
+    return np.array([[vsd(de, dg, depth_test, K, diameter, c["vsd_delta"]) for dg in d_gt] for de in d_est]).reshape(len(ests), len(d_gt), len(VSD_TAUS))
+
+
+def split_has_depth(root: Path, split: str, tgts: list[dict]) -> bool:
+    """Whether every target image has its depth image (``SPLIT/SCENE/depth/IMAGE.png``)."""
+    return all((root / split / f"{t['scene_id']:06d}" / "depth" / f"{t['im_id']:06d}.png").is_file() for t in tgts)
+
+
 def _add_bop19_recalls(summary: dict, hits: dict[int, dict[str, np.ndarray]], n: dict[int, int]) -> None:
-    """``ar_mssd``, ``ar_mspd`` and ``ar`` in percent per object, and pooled over all targets
-    in ``mean`` (BOP's dataset score)."""
-    tot = {"mssd": 0.0, "mspd": 0.0}
+    """``ar_mssd``, ``ar_mspd`` (and ``ar_vsd`` when computed) and ``ar`` (their mean) in
+    percent per object, and pooled over all targets in ``mean`` (BOP's dataset score)."""
+    kinds = ("mssd", "mspd", "vsd") if any("vsd" in h for h in hits.values()) else ("mssd", "mspd")
+    tot = dict.fromkeys(kinds, 0.0)
     for oid, h in hits.items():
         row = summary["per_object"].setdefault(str(oid), {})
-        for k in ("mssd", "mspd"):
+        for k in kinds:
             row[f"ar_{k}"] = 100.0 * float(h[k].mean()) / n[oid] if n[oid] else 0.0
             tot[k] += float(h[k].mean())
-        row["ar"] = (row["ar_mssd"] + row["ar_mspd"]) / 2
+        row["ar"] = sum(row[f"ar_{k}"] for k in kinds) / len(kinds)
     total = sum(n.values())
     if total:
-        summary["mean"]["ar_mssd"], summary["mean"]["ar_mspd"] = 100.0 * tot["mssd"] / total, 100.0 * tot["mspd"] / total
-        summary["mean"]["ar"] = (summary["mean"]["ar_mssd"] + summary["mean"]["ar_mspd"]) / 2
+        for k in kinds:
+            summary["mean"][f"ar_{k}"] = 100.0 * tot[k] / total
+        summary["mean"]["ar"] = sum(summary["mean"][f"ar_{k}"] for k in kinds) / len(kinds)
 
 
 def _progress(items, show: bool, what: str, total: int | None = None):
@@ -204,6 +252,8 @@ def evaluate_bop_results(
     progress: bool = False,
     timings: dict[str, float] | None = None,
     workers: int = 1,
+    vsd: bool | None = None,
+    vsd_delta: float = 0.015,
 ) -> dict:
     """Evaluate a results CSV; returns ``{"per_object", "mean", "names", "symmetric", "n_targets",
     "warnings"}``.
@@ -212,6 +262,10 @@ def evaluate_bop_results(
     takes them from ``models_info.json`` (the objects with symmetries are the ADD-S set).
     Estimates of objects that are not among the targets' objects, and exact duplicate rows, are
     reported in ``warnings`` (and logged), never dropped silently.
+
+    ``vsd``: compute AR_VSD (the object rendered at each pose against the split's depth images,
+    BOP19's ``delta`` = ``vsd_delta`` metres); ``None`` = when every target image has a depth
+    image. ``ar`` is then the mean of AR_MSSD, AR_MSPD and AR_VSD, as in BOP 2019.
 
     ``workers > 1`` scores chunks of the targets in that many worker processes (same result).
     ``progress`` shows a progress bar over the targets; ``timings``, if given, receives the
@@ -262,7 +316,16 @@ def evaluate_bop_results(
         sdir = root / split / f"{sid:06d}"
         scenes[sid] = (bop_io.load_scene_gt(sdir / "scene_gt.json"), bop_io.load_scene_camera(sdir / "scene_camera.json"))
     clock.lap("gt")
-    _CTX.update(objects=objects, scenes=scenes, estimates=estimates, root=root, split=split, tgt_path=tgt_path, image_width=image_width)
+    if vsd is None:
+        vsd = split_has_depth(root, split, tgts)
+        if not vsd:
+            log.info("%s: no depth images for every target image; AR_VSD is not computed", root / split)
+    elif vsd and not split_has_depth(root, split, tgts):
+        raise FileNotFoundError(f"--vsd needs the depth image of every target image ({root / split}/SCENE/depth/IMAGE.png); some are missing")
+    meshes = _render_meshes(root, models_dir, obj_ids) if vsd else {}
+    clock.lap("models")
+    _CTX.update(objects=objects, scenes=scenes, estimates=estimates, root=root, split=split, tgt_path=tgt_path, image_width=image_width,
+                vsd_delta=vsd_delta if vsd else None, meshes=meshes, renderer=None)
     n_chunks = max(1, min(len(tgts), 8 * workers if workers > 1 else (50 if progress else 1)))
     chunks = [tgts[i * len(tgts) // n_chunks : (i + 1) * len(tgts) // n_chunks] for i in range(n_chunks)]
     if workers > 1:
@@ -282,9 +345,9 @@ def evaluate_bop_results(
         for k, v in errors.items():
             errors_all[k].append(v)
         for oid, h in hits.items():
-            acc = bop_hits.setdefault(oid, {"mssd": np.zeros_like(h["mssd"]), "mspd": np.zeros_like(h["mspd"])})
-            acc["mssd"] += h["mssd"]
-            acc["mspd"] += h["mspd"]
+            acc = bop_hits.setdefault(oid, {k: np.zeros_like(v) for k, v in h.items()})
+            for k, v in h.items():
+                acc[k] += v
         for oid, k in n.items():
             bop_n[oid] += k
     clock.lap("matching + errors")
@@ -310,7 +373,8 @@ _ROW_NAMES = {
     "auc_ad": "AUC ADD(-S)",
     "ar_mssd": "AR_MSSD (BOP19)",
     "ar_mspd": "AR_MSPD (BOP19)",
-    "ar": "AR (MSSD, MSPD)",
+    "ar_vsd": "AR_VSD (BOP19)",
+    "ar": "AR (BOP19)",
     "n": "instances",
 }
 
@@ -322,7 +386,7 @@ def format_table(summary: dict) -> str:
     names = summary.get("names", {})
     header = ["Metric"] + [names.get(o, o) + (" (s)" if o in sym else "") for o in oids] + ["Mean"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    keys = [k for k in RECALL_KEYS if k != "n"] + [k for k in ("ar_mssd", "ar_mspd", "ar") if k in summary["mean"]] + ["n"]
+    keys = [k for k in RECALL_KEYS if k != "n"] + [k for k in ("ar_mssd", "ar_mspd", "ar_vsd", "ar") if k in summary["mean"]] + ["n"]
     for key in keys:
         vals = [summary["per_object"][o].get(key, float("nan")) for o in oids] + [summary["mean"].get(key, float("nan"))]
         cells = [str(int(v)) if key == "n" else f"{v:.1f}" for v in vals]
@@ -342,9 +406,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--models-dir", default="models_eval")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--workers", type=int, default=1, help="processes scoring the targets (default 1)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--vsd", dest="vsd", action="store_true", default=None, help="compute AR_VSD (default: when the split has depth images)")
+    g.add_argument("--no-vsd", dest="vsd", action="store_false", help="do not compute AR_VSD")
+    p.add_argument("--vsd-delta", type=float, default=15.0, help="VSD visibility tolerance delta, millimetres (BOP19: 15)")
     a = p.parse_args(argv)
     try:
-        summary = evaluate_bop_results(a.root, a.results, a.dataset, a.targets, a.split, a.models_dir, progress=not a.no_progress, workers=a.workers)
+        summary = evaluate_bop_results(a.root, a.results, a.dataset, a.targets, a.split, a.models_dir, progress=not a.no_progress, workers=a.workers,
+                                       vsd=a.vsd, vsd_delta=a.vsd_delta / 1000.0)
     except (bop_io.BOPFormatError, FileNotFoundError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -15,8 +15,9 @@
   AR is the mean recall over the thresholds. BOP's dataset score pools the targets of all
   objects (``ar_pooled``); the per-object ARs are reported beside it.
 
-AR_VSD needs rendered depth and the split's depth images; the evaluator of this project is
-RGB-free and does not compute it.
+VSD (``vsd.py``) needs the object rendered at each pose and the split's depth images: the BOP
+evaluator (``datamodules/evaluate_bop.py``) computes AR_VSD where a split has them; the
+training-time ``PoseMetrics`` report AR_MSSD and AR_MSPD.
 """
 
 from __future__ import annotations
