@@ -1,5 +1,5 @@
-import os
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -131,6 +131,17 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     assert "train/loss_seg" in fit_train and "train/loss_kp" in fit_train and "train/loss_depth" in fit_train
     assert ("train/loss_pose" in fit_train) == (pnp != "ransac_epnp")
     assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
+    # results.csv scored by dgecn-evaluate-bop's code: the bop19 block of metrics.json (with
+    # AR_VSD: synth's test split has depth images)
+    from datamodules.evaluate_bop import evaluate_bop_results
+
+    ev = evaluate_bop_results(root, tmp_path / "results.csv")
+    assert set(m["bop19"]["mean"]) == {"ar_mssd", "ar_mspd", "ar_vsd", "ar"}
+    assert m["bop19"]["mean"] == pytest.approx({k: ev["mean"][k] for k in m["bop19"]["mean"]})
+    assert json.loads((tmp_path / "metrics.json").read_text())["bop19"] == m["bop19"]
+    # fast_dev_run tested one batch (2 of the 3 images); the evaluator scores every target, the
+    # untested image's as failures (BOP's rule for a missing estimate)
+    assert row["n"] == 8 and ev["mean"]["n"] == ev["n_targets"] == 12
 
 
 def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):
