@@ -32,6 +32,7 @@ from . import bop_io
 from .checks import check_int, check_number
 from .crops import crop_affine, crop_image, dynamic_zoom_in, xywh_to_center_side
 from .registry import ObjectRegistry
+from .resumable import EpochShuffleSampler, ResumableDataLoader
 
 log = logging.getLogger(__name__)
 
@@ -675,7 +676,9 @@ class BOPDataModule(LightningDataModule):
         return DataLoader(ds, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers, collate_fn=collate_bop, persistent_workers=self.num_workers > 0)
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader(self.train_set, True)
+        """Shuffled per epoch from the run's seed; resumable mid-epoch (``datamodules/resumable.py``)."""
+        return ResumableDataLoader(self.train_set, sampler=EpochShuffleSampler(len(self.train_set), torch.initial_seed()), batch_size=self.batch_size,
+                                   num_workers=self.num_workers, collate_fn=collate_bop, persistent_workers=self.num_workers > 0)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader(self.val_set, False)

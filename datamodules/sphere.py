@@ -34,6 +34,8 @@ from torch.utils.data import DataLoader, Dataset
 from dgecn.extractors.base import Correspondences
 from dgecn.objects import ObjectModel
 
+from .resumable import EpochShuffleSampler, ResumableDataLoader
+
 __all__ = [
     "SphereCamera",
     "SphereDataset",
@@ -349,7 +351,9 @@ class SphereDataModule(LightningDataModule):
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader(self.train_set, shuffle=True)
+        """Shuffled per epoch from the run's seed; resumable mid-epoch (``datamodules/resumable.py``)."""
+        return ResumableDataLoader(self.train_set, sampler=EpochShuffleSampler(len(self.train_set), torch.initial_seed()), batch_size=self.batch_size,
+                                   num_workers=self.num_workers, collate_fn=collate_correspondence_samples, persistent_workers=self.num_workers > 0)
 
     def val_dataloader(self) -> DataLoader:
         return self._loader(self.val_set, shuffle=False)

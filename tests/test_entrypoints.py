@@ -226,15 +226,20 @@ def test_every_experiment_composes(experiment):
 
 def test_kill_minus_9_then_ckpt_path_last_resumes_in_the_same_run_directory(tmp_path):
     """A run killed mid-training is resumed by the same command with ckpt_path=last: it finds
-    the run's last.ckpt (refreshed every N steps), continues at its step, in its directory."""
+    the run's last.ckpt (refreshed every N steps), continues at its step, in its directory;
+    with trainer.deterministic=true it ends with the weights and test metrics of a run that was
+    never interrupted (the loader resumes mid-epoch batch for batch, the RNG states come back)."""
     import signal
     import time
 
     import torch
 
-    cmd = [sys.executable, "train.py", *TINY, "pnp=pointnet", "pnp.hidden=16", "data.num_train=256", "data.batch_size=8", "trainer.max_epochs=3",
-           "callbacks.step_checkpoint.every_n_train_steps=4", "callbacks.rich_progress_bar=null", "task_name=resume_test",
-           f"paths.log_dir={tmp_path}"]
+    args = [*TINY, "pnp=pointnet", "pnp.hidden=16", "data.num_train=256", "data.batch_size=8", "trainer.max_epochs=3", "trainer.deterministic=true",
+            "callbacks.step_checkpoint.every_n_train_steps=4", "callbacks.rich_progress_bar=null", f"paths.log_dir={tmp_path}"]
+    p = subprocess.run([sys.executable, "train.py", *args, "task_name=uninterrupted"], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stderr[-3000:]
+    (ref_dir,) = (tmp_path / "uninterrupted" / "runs").iterdir()
+    cmd = [sys.executable, "train.py", *args, "task_name=resume_test"]
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 300
     last = None
@@ -260,6 +265,10 @@ def test_kill_minus_9_then_ckpt_path_last_resumes_in_the_same_run_directory(tmp_
     final = torch.load(run_dir / "checkpoints" / "last.ckpt", weights_only=True)
     assert final["global_step"] == 3 * 32 and final["epoch"] == 2  # 256 / 8 steps per epoch, 3 epochs
     assert (run_dir / "metrics.json").is_file()  # the resumed run finished in the run directory it came from
+    ref = torch.load(ref_dir / "checkpoints" / "last.ckpt", weights_only=True)
+    assert ref["state_dict"].keys() == final["state_dict"].keys()
+    assert all(torch.equal(ref["state_dict"][k], final["state_dict"][k]) for k in ref["state_dict"]), f"killed at step {step_at_kill}"
+    assert read_metrics(run_dir)["per_condition"] == read_metrics(ref_dir)["per_condition"]
     runs = list((tmp_path / "resume_test" / "runs").iterdir())
     assert sum((r / "checkpoints").is_dir() for r in runs) == 1
 

@@ -21,6 +21,8 @@ step_checkpoint:           # ... and every N optimiser steps, so a crash mid-epo
   save_top_k: 1
   every_n_train_steps: 200
   enable_version_counter: false
+resume_state:              # RNG states + the loader's place in its epoch in every checkpoint: a resumed run draws what an uninterrupted one would
+  _target_: callbacks.ResumeState
 lr_monitor:
   _target_: lightning.pytorch.callbacks.LearningRateMonitor
   logging_interval: epoch
