@@ -10,7 +10,8 @@ defaults:
   - callbacks: eval
   - paths: default
   - hydra: default
-  - profile: null
+  - profile: null          # cpu | paper | cpu_long: run sizes, per data set in conf/sizing/<profile>_<data>.yaml
+  - optional sizing: ${profile}_${data}
   - experiment: null
   - debug: null
 

@@ -12,7 +12,8 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
-  - profile: null
+  - profile: null          # cpu | paper | cpu_long: run sizes, per data set in conf/sizing/<profile>_<data>.yaml
+  - optional sizing: ${profile}_${data}
   - experiment: null
   - debug: null
 

@@ -355,3 +355,34 @@ def test_predict_writes_poses_overlays_and_a_bop_csv_and_reports_bad_images(tmp_
     # no camera for plain images; a checkpoint of a PnP stage
     p = run_cli("predict.py", f"ckpt_path={ckpt}", f"input={imgs}", f"hydra.run.dir={tmp_path / 'h3'}")
     assert p.returncode != 0 and "pass camera=K.json" in p.stderr
+
+
+@pytest.mark.parametrize("data", ["synth", "lmo", "ycbv", "sphere", "sphere_ss"])
+@pytest.mark.parametrize("profile", ["cpu", "paper", "cpu_long"])
+def test_profiles_size_each_data_set(profile, data):
+    """profile=cpu|paper|cpu_long picks conf/sizing/<profile>_<data>.yaml: the network's sizes on
+    images, the sample counts and schedules on the sphere."""
+    image = data in ("synth", "lmo", "ycbv")
+    parts = [] if image else ["model=pnp_stage", "extractor=simulated"]
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        if profile == "cpu_long" and not image:  # Lite0 is an image backbone: a clear composition error
+            with pytest.raises(Exception, match=r"Could not override 'extractor/backbone'"):
+                compose("train", overrides=[f"data={data}", *parts, f"profile={profile}", "paths.output_dir=unused"])
+            return
+        cfg = compose("train", overrides=[f"data={data}", *parts, f"profile={profile}", "paths.output_dir=unused"])
+        base = compose("train", overrides=[f"data={data}", *parts, "paths.output_dir=unused"])
+    if image:
+        bb = cfg.extractor.backbone
+        if profile == "paper":  # the paper's ResNet-50 at full width, GDR-Net's 256-px RoIs on a 64 x 64 grid
+            assert (bb.depth, bb.width, cfg.extractor.roi_size, cfg.extractor.out_size) == (50, 1.0, 256, 64)
+            assert cfg.trainer.max_epochs == (200 if data == "synth" else 40) and cfg.trainer.accelerator == "gpu"
+        elif profile == "cpu_long":
+            assert bb.name == "efficientnet_lite0" and "depth" not in bb
+            if data == "synth":
+                assert (cfg.data.synth.scenes, cfg.trainer.max_epochs) == (64, 10)
+            else:  # no cpu_long sizing for the BOP datasets yet: only the backbone changes
+                assert cfg.data == base.data and cfg.trainer == base.trainer
+        else:  # the defaults are the CPU sizes
+            assert cfg == base
+    else:
+        assert (cfg.data.num_train, cfg.trainer.max_epochs) == ((16000, 2) if profile == "cpu" else (20000, 200))

@@ -1,16 +1,5 @@
 # @package _global_
-# Sized so that `python train.py -m experiment=fig5_sphere profile=cpu` (3 heads trained, 3
-# solvers evaluated) finishes within ~60 min on 2 CPU cores: every learned head sees the same
-# samples (a fair comparison), a short one-cycle-like schedule with a larger lr, and 300 test
-# samples per (sigma, outlier ratio) instead of 2000.
-data:
-  num_train: 16000
-  num_val: 200
-  num_test: 300
-  batch_size: 32
-model:
-  optimizer:
-    lr: 2.0e-3
-trainer:
-  max_epochs: 2
-  accelerator: cpu
+# profile=cpu: the largest run that is still informative on 2 CPU cores. The values depend on
+# the data and live in conf/sizing/cpu_<data>.yaml (composed by train.yaml's
+# `optional sizing: ${profile}_${data}`): cpu_sphere (16K samples, 2 epochs per head). For the
+# image datasets the defaults already are the CPU sizes (ResNet-18 at width 0.5, 128-px RoIs).
