@@ -104,21 +104,21 @@ def test_wrong_group_option_lists_the_valid_ones():
     assert p.returncode != 0
     assert "Could not find 'pnp/nope'" in p.stderr
     assert "pointnet" in p.stderr and "ransac_epnp" in p.stderr
-    # the extractor the next issue adds fails with the list of the ones that exist
-    p = run_cli("train.py", "extractor=pvnet")
-    assert p.returncode != 0 and "Could not find 'extractor/pvnet'" in p.stderr
-    assert "dgecn" in p.stderr and "simulated" in p.stderr
+    # an extractor that does not exist (yet) fails with the list of the ones that do
+    p = run_cli("train.py", "extractor=gdrnet")
+    assert p.returncode != 0 and "Could not find 'extractor/gdrnet'" in p.stderr
+    assert "dgecn" in p.stderr and "pvnet" in p.stderr and "simulated" in p.stderr
 
 
-@pytest.mark.parametrize("pnp", ["dgpnp", "ransac_epnp", "patch"])
-def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, pnp):
-    """model=dgecn extractor=dgecn: one batch of training, validation and test on images,
-    metrics per object, a BOP results CSV for the instances found."""
+@pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "ransac_epnp")])
+def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, extractor, pnp):
+    """model=dgecn with an image extractor: one batch of training, validation and test on
+    images, metrics per object, a BOP results CSV for the instances found."""
     from .synth_fixture import tiny_synth_root
 
     root = tiny_synth_root(tmp_path_factory)
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=dgecn", "extractor=dgecn", f"pnp={pnp}", "debug=fdr",
+        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=dgecn", f"extractor={extractor}", f"pnp={pnp}", "debug=fdr",
                                           "logger=csv", "trainer=cpu", f"paths.output_dir={tmp_path}", "data.batch_size=2",
                                           "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
                                           "model.pose_from_step=0",
@@ -128,9 +128,13 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     (row,) = m["per_condition"]
     assert row["n"] > 0 and 0.0 <= row["add_recall_0.1d"] <= 100.0
     fit_train = m["fit"]["last_train"]
-    assert "train/loss_seg" in fit_train and "train/loss_kp" in fit_train and "train/loss_depth" in fit_train
+    assert "train/loss_seg" in fit_train and "train/loss_kp" in fit_train
     assert ("train/loss_pose" in fit_train) == (pnp != "ransac_epnp")
-    assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
+    if extractor == "dgecn":
+        assert "train/loss_depth" in fit_train
+        assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
+    else:  # PVNet: no depth network, the vector loss
+        assert "train/loss_depth" not in fit_train and "train/loss_vec" in fit_train
     # results.csv scored by dgecn-evaluate-bop's code: the bop19 block of metrics.json (with
     # AR_VSD: synth's test split has depth images)
     from datamodules.evaluate_bop import evaluate_bop_results
@@ -181,6 +185,30 @@ def test_debug_configs_compose_and_run(tmp_path, debug):
     train(cfg)
     (row,) = read_metrics(tmp_path)["per_condition"]
     assert row["n"] == 8 and row["add_mean"] > 0
+
+
+def test_ddp_test_metrics_of_dgecn_equal_a_single_process_run(tmp_path_factory, tmp_path):
+    """The composite image module under DDP on 2 CPU processes: the same test metrics as one
+    process (each rank tests half of the images; the metric states are gathered)."""
+    from .synth_fixture import tiny_synth_root
+
+    root = tiny_synth_root(tmp_path_factory)
+    # 6 train_pbr images split 3 / 3 (an even split: DistributedSampler would repeat an image otherwise)
+    common = ["model=dgecn", f"data.root={root}", "data.batch_size=1", "data.test_split=train_pbr", "data.targets=null", "train=false",
+              "model.test_instances=gt", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
+              "logger=csv", "callbacks.rich_progress_bar=null"]
+    one = run_cli("train.py", *common, "trainer=cpu", f"hydra.run.dir={tmp_path / 'one'}")
+    assert one.returncode == 0, one.stderr[-3000:]
+    two = run_cli("train.py", *common, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.sync_batchnorm=false",
+                  f"hydra.run.dir={tmp_path / 'two'}")
+    assert two.returncode == 0, two.stderr[-3000:]
+    (a,), (b,) = read_metrics(tmp_path / "one")["per_condition"], read_metrics(tmp_path / "two")["per_condition"]
+    assert a["n"] == b["n"] > 0
+    scalars = [k for k in a if k != "per_object"]
+    assert {k: b[k] for k in scalars} == pytest.approx({k: a[k] for k in scalars}, rel=1e-5)
+    assert b["per_object"].keys() == a["per_object"].keys()
+    for obj, row in a["per_object"].items():
+        assert b["per_object"][obj] == pytest.approx(row, rel=1e-5), obj
 
 
 def test_bad_data_option_names_the_field(tmp_path):

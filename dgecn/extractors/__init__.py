@@ -2,6 +2,7 @@
 
 from .base import Correspondences
 from .dgecn import DGECNExtractor
+from .pvnet import PVNetExtractor
 from .simulated import SimulatedExtractor
 
-__all__ = ["Correspondences", "DGECNExtractor", "SimulatedExtractor"]
+__all__ = ["Correspondences", "DGECNExtractor", "PVNetExtractor", "SimulatedExtractor"]

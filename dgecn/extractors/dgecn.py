@@ -192,6 +192,27 @@ class DGECNExtractor(nn.Module):
 
     def forward_rois(self, batch: dict, image_out: dict, rois: dict) -> dict[str, torch.Tensor]:
         """Per-RoI maps on the ``out_size`` grid: offsets, confidences, mask probability, points."""
+        out = self.roi_features(batch, image_out, rois)
+        raw = self.head_outputs(out.pop("fused"), rois)  # (n, G, 3, R, R)
+        out["kp_cells"] = out["cells"] + raw[:, :, :2].permute(0, 1, 3, 4, 2) * self.out_size  # (n, G, R, R, 2) grid cells
+        out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
+        return out
+
+    def head_outputs(self, fused: torch.Tensor, rois: dict) -> torch.Tensor:
+        """``corr_head`` on the fused features, the slice of each RoI's object when class-aware:
+        ``(n, G, K, R, R)`` with ``K`` outputs per keypoint."""
+        n, R = fused.shape[0], self.out_size
+        raw = self.corr_head(fused)
+        if self.class_aware:  # the slice of each RoI's object
+            per_obj = raw.shape[1] // self.obj_ids.numel()
+            cls = (self.class_of[rois["obj_id"]] - 1).view(n, 1, 1, 1, 1).expand(n, 1, per_obj, R, R)
+            raw = raw.view(n, -1, per_obj, R, R).gather(1, cls)[:, 0]
+        return raw.view(n, self.num_groups, -1, R, R)
+
+    def roi_features(self, batch: dict, image_out: dict, rois: dict) -> dict[str, torch.Tensor]:
+        """The fused RoI features ``fused (n, C, R, R)`` (with the cells' coordinates when
+        ``coords``) and the RoI's ``K_out``, ``rgb_out``, ``points`` (the DRN depth's camera-frame
+        points, 0 where unknown), ``mask_prob`` of its object and ``cells (R, R, 2)``."""
         idx, center, side = rois["image_index"], rois["roi_center"], rois["roi_scale"]
         n, R = idx.shape[0], self.out_size
         crop = crop_rois(batch["rgb"], idx, center, side, self.roi_size)
@@ -215,13 +236,7 @@ class DGECNExtractor(nn.Module):
         cell = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
         if self.coords:
             fused = torch.cat((fused, (cell / R - 0.5).permute(2, 0, 1).expand(n, 2, R, R)), 1)
-        raw = self.corr_head(fused)
-        if self.class_aware:  # the slice of each RoI's object
-            cls = (self.class_of[rois["obj_id"]] - 1).view(n, 1, 1, 1, 1, 1).expand(n, 1, self.num_groups, 3, R, R)
-            raw = raw.view(n, -1, self.num_groups, 3, R, R).gather(1, cls)[:, 0]
-        raw = raw.view(n, self.num_groups, 3, R, R)
-        out["kp_cells"] = cell + raw[:, :, :2].permute(0, 1, 3, 4, 2) * R  # (n, G, R, R, 2) grid cells
-        out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
+        out["fused"], out["cells"] = fused, cell
         prob = image_out["seg_logits"].softmax(1)
         cls = self.class_of[rois["obj_id"]]
         mask_prob = crop_rois(prob, idx, center, side, R, stride=4.0)  # (n, C+1, R, R); the map is at stride 4
@@ -243,22 +258,34 @@ class DGECNExtractor(nn.Module):
         terms: dict[str, torch.Tensor] = {}
         if self.depth_net is not None:
             terms["loss_depth"] = self._depth_loss(img, batch)
-        # L_s at the cell centres of the stride-4 map (classes: 0 background, 1.. objects)
-        seg = batch["seg"][:, 2::4, 2::4][:, : img["seg_logits"].shape[2], : img["seg_logits"].shape[3]]
-        target = self.class_of[seg.clamp(0, self.class_of.numel() - 1)] * (seg < self.class_of.numel())
-        ignore = ~batch["has_seg"].view(-1, 1, 1).expand_as(target)
-        terms["loss_seg"] = focal_loss(img["seg_logits"], target, self.seg_gamma, ignore)
+        terms["loss_seg"] = self.seg_loss(img, batch)
         # L_k on the cells of the object's visible mask (GT), in grid cells
-        inst = batch["inst"]
-        kp_gt = project(transform(self.keypoints_of(rois["obj_id"]), inst["R"], inst["t"]), roi["K_out"])  # (n, G, 2)
-        R = self.out_size
-        vis = (batch["seg"][rois["image_index"]] == rois["obj_id"].view(-1, 1, 1)).to(kp_gt.dtype)[:, None]
-        mask = crop_rois(vis, torch.arange(vis.shape[0], device=vis.device), rois["roi_center"], rois["roi_scale"], R, mode="nearest")[:, 0] > 0.5
-        mask &= batch["has_seg"][rois["image_index"]].view(-1, 1, 1)
+        kp_gt = self.gt_keypoint_cells(batch, roi)
+        mask = self.gt_mask_cells(batch, rois)
         dist = keypoint_loss(roi["kp_cells"], kp_gt, mask)
         terms["loss_kp_dist"] = dist.detach()
         terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
         return terms
+
+    def seg_loss(self, img: dict, batch: dict) -> torch.Tensor:
+        """L_s: the focal loss at the cell centres of the stride-4 map (class 0 background,
+        1.. the objects); images without masks are ignored."""
+        seg = batch["seg"][:, 2::4, 2::4][:, : img["seg_logits"].shape[2], : img["seg_logits"].shape[3]]
+        target = self.class_of[seg.clamp(0, self.class_of.numel() - 1)] * (seg < self.class_of.numel())
+        ignore = ~batch["has_seg"].view(-1, 1, 1).expand_as(target)
+        return focal_loss(img["seg_logits"], target, self.seg_gamma, ignore)
+
+    def gt_keypoint_cells(self, batch: dict, roi: dict) -> torch.Tensor:
+        """``(n, G, 2)``: the GT instances' keypoints projected into their RoI grids (cells)."""
+        inst = batch["inst"]
+        return project(transform(self.keypoints_of(inst["obj_id"]), inst["R"], inst["t"]), roi["K_out"])
+
+    def gt_mask_cells(self, batch: dict, rois: dict) -> torch.Tensor:
+        """``(n, R, R)`` bool: the cells of each GT RoI that see its object (visible mask),
+        none for images without masks."""
+        vis = (batch["seg"][rois["image_index"]] == rois["obj_id"].view(-1, 1, 1)).to(torch.float32)[:, None]
+        mask = crop_rois(vis, torch.arange(vis.shape[0], device=vis.device), rois["roi_center"], rois["roi_scale"], self.out_size, mode="nearest")[:, 0] > 0.5
+        return mask & batch["has_seg"][rois["image_index"]].view(-1, 1, 1)
 
     def _depth_loss(self, img: dict, batch: dict) -> torch.Tensor:
         total = 0.0
