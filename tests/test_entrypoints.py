@@ -47,7 +47,8 @@ def test_train_fast_dev_run_writes_metrics(tmp_path):
     assert "train/loss" in m["fit"]["last_train"] and "val/add_mean" in m["fit"]["last_val"]
 
 
-@pytest.mark.parametrize(("pnp", "head", "trains"), [("ransac_epnp", "RansacEPnP", False), ("pointnet", "PointNetPnP", True), ("bpnp", "BPnP", False)])
+@pytest.mark.parametrize(("pnp", "head", "trains"), [("ransac_epnp", "RansacEPnP", False), ("pointnet", "PointNetPnP", True), ("bpnp", "BPnP", False),
+                                                 ("pvnet_uncertainty", "UncertaintyPnP", False)])
 def test_the_model_config_builds_every_part_and_says_whether_it_trains(tmp_path, pnp, head, trains):
     """``instantiate(cfg.model)`` builds the head from ``head: ${pnp}``; build() knows no parts."""
     from hydra.utils import instantiate
@@ -110,7 +111,7 @@ def test_wrong_group_option_lists_the_valid_ones():
     assert "dgecn" in p.stderr and "pvnet" in p.stderr and "simulated" in p.stderr
 
 
-@pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "ransac_epnp")])
+@pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "pvnet_uncertainty")])
 def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, extractor, pnp):
     """model=dgecn with an image extractor: one batch of training, validation and test on
     images, metrics per object, a BOP results CSV for the instances found."""
@@ -129,7 +130,7 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     assert row["n"] > 0 and 0.0 <= row["add_recall_0.1d"] <= 100.0
     fit_train = m["fit"]["last_train"]
     assert "train/loss_seg" in fit_train and "train/loss_kp" in fit_train
-    assert ("train/loss_pose" in fit_train) == (pnp != "ransac_epnp")
+    assert ("train/loss_pose" in fit_train) == (pnp not in ("ransac_epnp", "pvnet_uncertainty"))  # non-differentiable heads: lambda4 = 0
     if extractor == "dgecn":
         assert "train/loss_depth" in fit_train
         assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth

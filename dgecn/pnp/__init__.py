@@ -9,6 +9,7 @@ from .oracle import OraclePnP
 from .patch import PatchPnP, splat_hypotheses
 from .pointnet import PointNetPnP
 from .ransac_epnp import RansacEPnP, RansacParams, solve_ransac_epnp
+from .uncertainty import UncertaintyPnP, keypoint_distributions, uncertainty_pnp
 
 __all__ = [
     "BPnP",
@@ -22,7 +23,10 @@ __all__ = [
     "PoseEstimate",
     "RansacEPnP",
     "RansacParams",
+    "UncertaintyPnP",
     "bpnp_solve",
+    "keypoint_distributions",
     "solve_ransac_epnp",
     "splat_hypotheses",
+    "uncertainty_pnp",
 ]
