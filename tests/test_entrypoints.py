@@ -108,10 +108,11 @@ def test_wrong_group_option_lists_the_valid_ones():
     # an extractor that does not exist (yet) fails with the list of the ones that do
     p = run_cli("train.py", "extractor=gdrnet")
     assert p.returncode != 0 and "Could not find 'extractor/gdrnet'" in p.stderr
-    assert "dgecn" in p.stderr and "pvnet" in p.stderr and "simulated" in p.stderr
+    assert all(name in p.stderr for name in ("dgecn", "pvnet", "segdriven", "simulated"))
 
 
-@pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "pvnet_uncertainty")])
+@pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "pvnet_uncertainty"),
+                                            ("segdriven", "pointnet")])
 def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, extractor, pnp):
     """model=dgecn with an image extractor: one batch of training, validation and test on
     images, metrics per object, a BOP results CSV for the instances found."""
@@ -134,8 +135,8 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     if extractor == "dgecn":
         assert "train/loss_depth" in fit_train
         assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
-    else:  # PVNet: no depth network, the vector loss
-        assert "train/loss_depth" not in fit_train and "train/loss_vec" in fit_train
+    else:  # PVNet and SegDriven: no depth network (PVNet: the vector loss)
+        assert "train/loss_depth" not in fit_train and ("train/loss_vec" in fit_train) == (extractor == "pvnet")
     # results.csv scored by dgecn-evaluate-bop's code: the bop19 block of metrics.json (with
     # AR_VSD: synth's test split has depth images)
     from datamodules.evaluate_bop import evaluate_bop_results

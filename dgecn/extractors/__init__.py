@@ -3,6 +3,7 @@
 from .base import Correspondences
 from .dgecn import DGECNExtractor
 from .pvnet import PVNetExtractor
+from .segdriven import SegDrivenExtractor, bbox_keypoints
 from .simulated import SimulatedExtractor
 
-__all__ = ["Correspondences", "DGECNExtractor", "PVNetExtractor", "SimulatedExtractor"]
+__all__ = ["Correspondences", "DGECNExtractor", "PVNetExtractor", "SegDrivenExtractor", "SimulatedExtractor", "bbox_keypoints"]

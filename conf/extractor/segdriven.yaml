@@ -1,0 +1,10 @@
+# SegDriven (Hu et al. 2019): per-cell segmentation + per-keypoint 2D offsets and confidences
+# (target exp(-offset error)), no depth. DGECN's correspondence stage without its depth
+# (conf/extractor/dgecn.yaml: the same backbone, instances, RoIs and grid).
+defaults:
+  - dgecn
+  - _self_
+
+_target_: dgecn.extractors.SegDrivenExtractor
+use_depth: false
+keypoints: bbox           # bbox (the original's 8 box corners + the centre) | fps (DGECN's FPS keypoints + the centre)
