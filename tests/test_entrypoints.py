@@ -106,13 +106,13 @@ def test_wrong_group_option_lists_the_valid_ones():
     assert "Could not find 'pnp/nope'" in p.stderr
     assert "pointnet" in p.stderr and "ransac_epnp" in p.stderr
     # an extractor that does not exist (yet) fails with the list of the ones that do
-    p = run_cli("train.py", "extractor=gdrnet")
-    assert p.returncode != 0 and "Could not find 'extractor/gdrnet'" in p.stderr
-    assert all(name in p.stderr for name in ("dgecn", "pvnet", "segdriven", "simulated"))
+    p = run_cli("train.py", "extractor=nope")
+    assert p.returncode != 0 and "Could not find 'extractor/nope'" in p.stderr
+    assert all(name in p.stderr for name in ("dgecn", "gdrnet", "pvnet", "segdriven", "simulated"))
 
 
 @pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "pvnet_uncertainty"),
-                                            ("segdriven", "pointnet")])
+                                            ("segdriven", "pointnet"), ("gdrnet", "patch"), ("gdrnet", "bpnp")])
 def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, extractor, pnp):
     """model=dgecn with an image extractor: one batch of training, validation and test on
     images, metrics per object, a BOP results CSV for the instances found."""
@@ -123,7 +123,7 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
         cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=dgecn", f"extractor={extractor}", f"pnp={pnp}", "debug=fdr",
                                           "logger=csv", "trainer=cpu", f"paths.output_dir={tmp_path}", "data.batch_size=2",
                                           "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
-                                          "model.pose_from_step=0",
+                                          "model.pose_from_step=0", *(["pnp.in_channels=69"] if (extractor, pnp) == ("gdrnet", "patch") else []),
                                           # untrained decoders disagree everywhere: keep every pixel so the depth is scored
                                           "extractor.depth.drn=off"])
     m = train(cfg)
@@ -135,8 +135,9 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     if extractor == "dgecn":
         assert "train/loss_depth" in fit_train
         assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
-    else:  # PVNet and SegDriven: no depth network (PVNet: the vector loss)
+    else:  # PVNet, SegDriven, GDR-Net: no depth network (PVNet: the vector loss; GDR-Net: xyz, mask, regions)
         assert "train/loss_depth" not in fit_train and ("train/loss_vec" in fit_train) == (extractor == "pvnet")
+        assert ("train/loss_xyz" in fit_train) == (extractor == "gdrnet")
     # results.csv scored by dgecn-evaluate-bop's code: the bop19 block of metrics.json (with
     # AR_VSD: synth's test split has depth images)
     from datamodules.evaluate_bop import evaluate_bop_results

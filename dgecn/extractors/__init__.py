@@ -2,8 +2,9 @@
 
 from .base import Correspondences
 from .dgecn import DGECNExtractor
+from .gdrnet import GDRNetExtractor
 from .pvnet import PVNetExtractor
 from .segdriven import SegDrivenExtractor, bbox_keypoints
 from .simulated import SimulatedExtractor
 
-__all__ = ["Correspondences", "DGECNExtractor", "PVNetExtractor", "SegDrivenExtractor", "SimulatedExtractor", "bbox_keypoints"]
+__all__ = ["Correspondences", "DGECNExtractor", "GDRNetExtractor", "PVNetExtractor", "SegDrivenExtractor", "SimulatedExtractor", "bbox_keypoints"]

@@ -193,21 +193,22 @@ class DGECNExtractor(nn.Module):
     def forward_rois(self, batch: dict, image_out: dict, rois: dict) -> dict[str, torch.Tensor]:
         """Per-RoI maps on the ``out_size`` grid: offsets, confidences, mask probability, points."""
         out = self.roi_features(batch, image_out, rois)
-        raw = self.head_outputs(out.pop("fused"), rois)  # (n, G, 3, R, R)
+        n, R = rois["obj_id"].shape[0], self.out_size
+        raw = self.head_outputs(out.pop("fused"), rois).view(n, self.num_groups, 3, R, R)
         out["kp_cells"] = out["cells"] + raw[:, :, :2].permute(0, 1, 3, 4, 2) * self.out_size  # (n, G, R, R, 2) grid cells
         out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
         return out
 
     def head_outputs(self, fused: torch.Tensor, rois: dict) -> torch.Tensor:
         """``corr_head`` on the fused features, the slice of each RoI's object when class-aware:
-        ``(n, G, K, R, R)`` with ``K`` outputs per keypoint."""
+        ``(n, K, R, R)`` with ``K`` outputs per object."""
         n, R = fused.shape[0], self.out_size
         raw = self.corr_head(fused)
         if self.class_aware:  # the slice of each RoI's object
             per_obj = raw.shape[1] // self.obj_ids.numel()
             cls = (self.class_of[rois["obj_id"]] - 1).view(n, 1, 1, 1, 1).expand(n, 1, per_obj, R, R)
             raw = raw.view(n, -1, per_obj, R, R).gather(1, cls)[:, 0]
-        return raw.view(n, self.num_groups, -1, R, R)
+        return raw
 
     def roi_features(self, batch: dict, image_out: dict, rois: dict) -> dict[str, torch.Tensor]:
         """The fused RoI features ``fused (n, C, R, R)`` (with the cells' coordinates when

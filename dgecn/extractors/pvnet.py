@@ -63,7 +63,8 @@ class PVNetExtractor(DGECNExtractor):
         """Per-RoI maps: ``vectors (n, G, R, R, 2)`` (raw, PVNet's loss is on them), the mask
         probability and the RoI's colour and intrinsics."""
         out = self.roi_features(batch, image_out, rois)
-        raw = self.head_outputs(out.pop("fused"), rois)  # (n, G, 2, R, R)
+        n, R = rois["obj_id"].shape[0], self.out_size
+        raw = self.head_outputs(out.pop("fused"), rois).view(n, self.num_groups, 2, R, R)
         out["vectors"] = raw.permute(0, 1, 3, 4, 2)
         return out
 
