@@ -4,7 +4,8 @@ At the end of a multirun (any launcher: the jobs only have to write ``metrics.js
 run directories under the sweep directory), ``SweepTableWriter`` collects the jobs and writes
 the requested tables into the sweep directory. ``fig5``: ``fig5.csv`` (head, outlier ratio,
 sigma, ADD mean, ADD recall@0.1d, REP@5px, n) and ``fig5.png`` (ADD error against sigma, one
-line per head, one panel per outlier ratio: the paper's Fig. 5) plus ``fig5.md``.
+line per head, one panel per outlier ratio: the paper's Fig. 5) plus ``fig5.md``; ``table1`` and
+``table4``: the paper's Tables 1 and 4 (``paper_tables.py``); ``sweep``: one row per job.
 
 Regenerate from an existing sweep: ``python -m callbacks.sweep_tables SWEEP_DIR [--table fig5]``.
 """
@@ -21,6 +22,8 @@ from typing import Any
 
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
+
+from .paper_tables import table1_rows, table4_rows, write_table1, write_table4
 
 log = logging.getLogger(__name__)
 
@@ -192,7 +195,7 @@ def write_sweep(rows: Sequence[dict[str, Any]], out_dir: str | Path, name: str =
     return [csv_path, md_path]
 
 
-TABLES = {"fig5": (fig5_rows, write_fig5), "sweep": (sweep_rows, write_sweep)}
+TABLES = {"fig5": (fig5_rows, write_fig5), "sweep": (sweep_rows, write_sweep), "table1": (table1_rows, write_table1), "table4": (table4_rows, write_table4)}
 
 
 def write_tables(sweep_dir: str | Path, tables: Sequence[str], name: str | None = None) -> list[Path]:

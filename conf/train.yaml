@@ -14,6 +14,7 @@ defaults:
   - hydra: default
   - profile: null          # cpu | paper | cpu_long: run sizes, per data set in conf/sizing/<profile>_<data>.yaml
   - optional sizing: ${profile}_${data}
+  - depth_ablation: null   # both | extractor_only | pnp_only | none: the depth cells of Table 4
   - experiment: null
   - debug: null
 

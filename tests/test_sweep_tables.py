@@ -78,3 +78,69 @@ def test_every_multirun_has_the_sweep_table_callback():
         cfg = compose("train", overrides=["experiment=sphere"], return_hydra_config=True)
     cb = cfg.hydra.callbacks.sweep_table
     assert cb._target_ == "callbacks.sweep_tables.SweepTableWriter" and list(cb.tables) == ["sweep"] and cb.name == "sphere"
+
+
+# ------------------------------------------------------------------ the paper's Tables 1 and 4
+def table_job(root, num, extractor, pnp, per_object, data="synth", choices=None, overrides=(), auc=None):
+    d = root / str(num)
+    d.mkdir(parents=True)
+    mean = sum(per_object.values()) / len(per_object)
+    row = {"split": "test", "add_recall_0.1d": mean, "auc_adds": auc, "n": 10, "per_object": {o: {"ad_0.1d": v} for o, v in per_object.items()}}
+    payload = {"choices": {"extractor": extractor, "pnp": pnp, "data": data, **(choices or {})}, "overrides": list(overrides),
+               "per_condition": [row], "symmetric": ["brick"]}
+    (d / "metrics.json").write_text(json.dumps(payload))
+
+
+def test_table1_is_written_in_the_papers_layout(tmp_path):
+    # written out of order: the table orders extractors and heads as the paper does
+    table_job(tmp_path, 0, "pvnet", "bpnp", {"drill": 10.0, "brick": 20.0})
+    table_job(tmp_path, 1, "dgecn", "ransac_epnp", {"drill": 30.0, "brick": 40.0})
+    table_job(tmp_path, 2, "dgecn", "dgpnp", {"drill": 50.0, "brick": 70.0})
+    paths = write_tables(tmp_path, ["table1"])
+    assert sorted(p.name for p in paths) == ["table1.csv", "table1.md", "table1.tex"]
+    md = (tmp_path / "table1.md").read_text().splitlines()
+    assert md[2] == "| 2D-3D extractor | PnP type | drill | brick (s) | Mean |"
+    assert md[4] == "| DGECN | DG-PnP | 50.0 | 70.0 | 60.0 |"
+    assert md[5] == "|  | RANSAC-based PnP | 30.0 | 40.0 | 35.0 |" and md[6] == "| PVNet | BPnP | 10.0 | 20.0 | 15.0 |"
+    assert "paper" not in "\n".join(md)  # not LM-O: no reference block
+    rows = list(csv.DictReader((tmp_path / "table1.csv").open()))
+    assert [(r["extractor"], r["pnp"], r["mean"]) for r in rows] == [("dgecn", "dgpnp", "60.0"), ("dgecn", "ransac_epnp", "35.0"), ("pvnet", "bpnp", "15.0")]
+    tex = (tmp_path / "table1.tex").read_text()
+    assert tex.startswith("\\begin{tabular}{|c|c|c|c|c|}") and "DGECN & DG-PnP & 50.0 & 70.0 & 60.0 \\\\" in tex
+
+
+def test_table1_on_lmo_adds_the_papers_numbers_and_table4_reads_the_depth_cells(tmp_path):
+    t1 = tmp_path / "t1"
+    table_job(t1, 0, "dgecn", "dgpnp", {"ape": 1.0, "eggbox": 2.0}, data="lmo")
+    write_tables(t1, ["table1"])
+    md = (t1 / "table1.md").read_text()
+    assert "The paper's Table 1 (LM-O)" in md and "| DGECN | DG-PnP | 54.3 | 75.9 | 22.4 | 77.5 | 51.2 | 57.8 | 66.9 | 63.2 | 58.7 |" in md
+    assert "eggbox (s) | glue (s)" in md
+    t4 = tmp_path / "t4"
+    for i, (cell, add) in enumerate([("none", 10.0), ("both", 40.0), ("pnp_only", 20.0), ("extractor_only", 30.0)]):
+        table_job(t4, i, "dgecn", "dgpnp", {"drill": add}, choices={"depth_ablation": cell}, auc=add + 50)
+    write_tables(t4, ["table4"])
+    lines = (t4 / "table4.md").read_text().splitlines()
+    assert lines[4:8] == ["| w/ | w/ | 40.0 | 90.0 |", "| w/ | w/o | 30.0 | 80.0 |", "| w/o | w/ | 20.0 | 70.0 |", "| w/o | w/o | 10.0 | 60.0 |"]
+    with pytest.raises(ValueError, match="no choices.extractor"):
+        bad = tmp_path / "bad"
+        (bad / "0").mkdir(parents=True)
+        (bad / "0" / "metrics.json").write_text(json.dumps({"per_condition": [{}]}))
+        write_tables(bad, ["table1"])
+
+
+def test_profile_smoke_runs_every_table1_cell_and_writes_the_table(tmp_path):
+    """python train.py -m experiment=table1 profile=smoke: 4 extractors x 5 heads, 20 filled cells."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", "profile=smoke", f"hydra.sweep.dir={tmp_path}",
+                        "callbacks.rich_progress_bar=null", "logger=csv"], cwd=root, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    rows = list(csv.DictReader((tmp_path / "table1.csv").open()))
+    assert len(rows) == 20 and {(r["extractor"], r["pnp"]) for r in rows} == {
+        (e, h) for e in ("dgecn", "pvnet", "segdriven", "gdrnet") for h in ("dgpnp", "pointnet", "patch", "ransac_epnp", "bpnp")}
+    assert all(r["mean"] != "" and 0.0 <= float(r["mean"]) <= 100.0 for r in rows)
+    assert (tmp_path / "table1.tex").is_file() and (tmp_path / "table1_jobs.md").is_file()

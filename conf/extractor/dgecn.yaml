@@ -13,6 +13,7 @@ fpn_channels: 64
 roi_size: 128             # zoom-in crop (pixels) ...
 out_size: 32              # ... and its correspondence grid (roi_size / 4)
 use_depth: true           # Table 4: the depth features G_d and G_l in the extractor
+depth_net: null           # run the depth net (L_d; the hypotheses' 3D points for DG-PnP) without G_d/G_l too; null = use_depth
 depth:
   min_depth: ${oc.select:data.depth_range.0,0.1}
   max_depth: ${oc.select:data.depth_range.1,3.0}

@@ -67,6 +67,9 @@ class DGECNExtractor(nn.Module):
         fpn_channels: FPN width (the RGB feature G_r).
         roi_size: zoom-in crop side (pixels); out_size: the correspondence grid (= roi_size / 4).
         use_depth: use the depth features G_d and G_l (Table 4's extractor switch).
+        depth_net: run the depth network (trained by L_d; its depth is each hypothesis' 3D point
+            in ``feat``, which DG-PnP reads) even with ``use_depth=false``: Table 4's "extractor
+            w/o, DG-PnP w/" cell. ``None`` = ``use_depth``.
         depth: ``DepthNet`` arguments plus ``loss`` (photometric | supervised | both),
             ``smoothness`` (its weight, Monodepth2's 1e-3) and ``photometric_scale`` (the
             photometric loss at this fraction of the image size, with the intrinsics scaled;
@@ -95,6 +98,7 @@ class DGECNExtractor(nn.Module):
         roi_size: int = 128,
         out_size: int = 32,
         use_depth: bool = True,
+        depth_net: bool | None = None,
         depth: Mapping | None = None,
         kfa: Mapping | None = None,
         depth_channels: int = 32,
@@ -140,7 +144,10 @@ class DGECNExtractor(nn.Module):
         self.backbone = build_backbone(**backbone)
         self.fpn = FPNDecoder(self.backbone.channels, fpn_channels)
         self.seg_head = SegmentationHead(fpn_channels, len(ids))
-        self.depth_net = DepthNet(self.backbone.channels, **depth) if use_depth else None
+        run_depth = use_depth if depth_net is None else bool(depth_net)
+        if use_depth and not run_depth:
+            raise ValueError("extractor.use_depth=true needs the depth network: extractor.depth_net must not be false")
+        self.depth_net = DepthNet(self.backbone.channels, **depth) if run_depth else None
         self.kfa = KNNFeatureAggregation(**dict(kfa or {})) if use_depth else None
         self.depth_feat = nn.Sequential(_conv_bn(4, depth_channels), _conv_bn(depth_channels, depth_channels)) if use_depth else None
         fused_in = fpn_channels + (depth_channels + self.kfa.channels if use_depth else 0)
@@ -220,19 +227,21 @@ class DGECNExtractor(nn.Module):
         g_r = self.fpn(self.backbone(self._normalise(crop)))  # (n, C, R, R)
         K_out = roi_intrinsics(batch["K"][idx], center, side, R)
         out = {"K_out": K_out, "rgb_out": crop_rois(batch["rgb"], idx, center, side, R)}
-        if self.use_depth:
+        if self.depth_net is not None:
             d = crop_rois(image_out["depth"].detach(), idx, center, side, R, mode="nearest")  # 0 = removed by the DRN
             pts = backproject(d, K_out)  # (n, 3, R, R)
             valid = d[:, 0] > 0
+            out["points"] = pts * valid[:, None]
+        else:
+            out["points"] = torch.zeros(n, 3, R, R, device=crop.device, dtype=crop.dtype)
+        if self.use_depth:
             zmed = torch.stack([z[v].median() if v.any() else z.new_tensor(1.0) for z, v in zip(d[:, 0], valid)])
             rel = torch.cat((pts[:, :2] / zmed.view(n, 1, 1, 1), (pts[:, 2:] - zmed.view(n, 1, 1, 1)) / zmed.view(n, 1, 1, 1)), 1)
             g_d = self.depth_feat(torch.cat((rel * valid[:, None], valid[:, None].to(rel)), 1))
             g_l = self.kfa(pts, valid)
             fused = self.fuse(torch.cat((g_r, g_d, g_l), 1))
-            out["points"] = pts * valid[:, None]
         else:
             fused = self.fuse(g_r)
-            out["points"] = torch.zeros(n, 3, R, R, device=crop.device, dtype=crop.dtype)
         u = torch.arange(R, device=crop.device, dtype=crop.dtype)
         cell = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
         if self.coords:

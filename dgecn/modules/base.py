@@ -308,7 +308,7 @@ class PoseModule(LightningModule, abc.ABC):
                 "add_mean": m["add_mean"],
                 "add_recall_0.1d": m["mean"]["ad_0.1d"],
                 "rep_recall_5px": m["mean"]["rep_5px"],
-                **{k: m["mean"][k] for k in ("ar_mssd", "ar_mspd", "ar") if k in m["mean"]},
+                **{k: m["mean"][k] for k in ("auc_adds", "auc_ad", "ar_mssd", "ar_mspd", "ar") if k in m["mean"]},
                 "n": m["mean"]["n"],
                 "n_invalid": m["n_invalid"],
                 "per_object": {self._label(k): v for k, v in m["per_object"].items()},
@@ -318,7 +318,7 @@ class PoseModule(LightningModule, abc.ABC):
             for k in ("add_mean", "add_recall_0.1d", "rep_recall_5px"):
                 self.log(f"test/{tag}/{k}", row[k], add_dataloader_idx=False)
             metric.reset()
-        self.test_summary = {"per_condition": rows}
+        self.test_summary = {"per_condition": rows, "symmetric": sorted(o.label for o in self.objects.values() if o.symmetric)}
 
     # ------------------------------------------------------- stages: init, freeze
     #: ``model.init_from`` keys -> the state-dict prefixes they load (``depth``: the backbone
