@@ -199,15 +199,17 @@ def test_ddp_test_metrics_of_dgecn_equal_a_single_process_run(tmp_path_factory, 
     # 6 train_pbr images split 3 / 3 (an even split: DistributedSampler would repeat an image otherwise)
     common = ["model=dgecn", f"data.root={root}", "data.batch_size=1", "data.test_split=train_pbr", "data.targets=null", "train=false",
               "model.test_instances=gt", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
-              "logger=csv", "callbacks.rich_progress_bar=null"]
+              # every RoI cell counts as the object's, so the untrained network still gives (wrong but finite) poses
+              "extractor.mask_threshold=0.0", "logger=csv", "callbacks.rich_progress_bar=null"]
     one = run_cli("train.py", *common, "trainer=cpu", f"hydra.run.dir={tmp_path / 'one'}")
     assert one.returncode == 0, one.stderr[-3000:]
     two = run_cli("train.py", *common, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.sync_batchnorm=false",
                   f"hydra.run.dir={tmp_path / 'two'}")
     assert two.returncode == 0, two.stderr[-3000:]
     (a,), (b,) = read_metrics(tmp_path / "one")["per_condition"], read_metrics(tmp_path / "two")["per_condition"]
-    assert a["n"] == b["n"] > 0
-    scalars = [k for k in a if k != "per_object"]
+    assert a["n"] == b["n"] > 0 and a["n_invalid"] == 0 and a["add_mean"] > 0  # finite poses for every instance
+    assert b["split"] == a["split"] == "train_pbr"
+    scalars = [k for k in a if k not in ("per_object", "split")]
     assert {k: b[k] for k in scalars} == pytest.approx({k: a[k] for k in scalars}, rel=1e-5)
     assert b["per_object"].keys() == a["per_object"].keys()
     for obj, row in a["per_object"].items():
