@@ -15,6 +15,7 @@ defaults:
   - profile: null          # cpu | paper | cpu_long: run sizes, per data set in conf/sizing/<profile>_<data>.yaml
   - optional sizing: ${profile}_${data}
   - depth_ablation: null   # both | extractor_only | pnp_only | none: the depth cells of Table 4
+  - table1_row: null       # dgecn | pvnet | segdriven | gdrnet: a row of Table 1 (experiment=table1)
   - experiment: null
   - debug: null
 

@@ -130,15 +130,25 @@ def test_table1_on_lmo_adds_the_papers_numbers_and_table4_reads_the_depth_cells(
 
 
 def test_profile_smoke_runs_every_table1_cell_and_writes_the_table(tmp_path):
-    """python train.py -m experiment=table1 profile=smoke: 4 extractors x 5 heads, 20 filled cells."""
+    """experiment=table1_extractors then experiment=table1, profile=smoke: the three extractors
+    trained once at their keyed paths, then 4 extractors x 5 heads, 20 filled cells."""
     import subprocess
     import sys
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", "profile=smoke", f"hydra.sweep.dir={tmp_path}",
-                        "callbacks.rich_progress_bar=null", "logger=csv"], cwd=root, capture_output=True, text=True, timeout=900)
+    common = ["profile=smoke", f"paths.log_dir={tmp_path}", "callbacks.rich_progress_bar=null", "logger=csv"]
+    sweep = tmp_path / "sweep"
+    # without the first stage a row names the checkpoint it needs
+    p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", "table1_row=pvnet", "pnp=dgpnp", *common, f"hydra.sweep.dir={sweep}"],
+                       cwd=root, capture_output=True, text=True, timeout=900)
+    assert p.returncode != 0 and "table1_extractors/synth-smoke-s42/pvnet/checkpoints/last.ckpt: no such file" in p.stderr
+    p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1_extractors", *common], cwd=root, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
+    assert {c.parent.parent.name for c in (tmp_path / "table1_extractors" / "synth-smoke-s42").glob("*/checkpoints/last.ckpt")} == {"pvnet", "segdriven", "gdrnet"}
+    p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", *common, f"hydra.sweep.dir={sweep}"], cwd=root, capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr[-3000:]
+    tmp_path = sweep
     rows = list(csv.DictReader((tmp_path / "table1.csv").open()))
     assert len(rows) == 20 and {(r["extractor"], r["pnp"]) for r in rows} == {
         (e, h) for e in ("dgecn", "pvnet", "segdriven", "gdrnet") for h in ("dgpnp", "pointnet", "patch", "ransac_epnp", "bpnp")}

@@ -1,12 +1,14 @@
 # @package _global_
 # The paper's Table 1: every correspondence extractor x every PnP head, ADD(-S)@0.1d per object.
-#   python train.py -m experiment=table1                      # synth (default data), CPU sizes
-#   python train.py -m experiment=table1 profile=smoke        # every cell in minutes (a test runs it)
-#   python train.py -m experiment=table1 data=lmo profile=paper hydra/launcher=slurm
-# Each cell trains its extractor and head end to end (model=dgecn, the composite loss; lambda4 = 0
-# for the non-differentiable RANSAC-EPnP). The SweepTableWriter writes table1.md/.csv/.tex into
-# the sweep directory (with the paper's numbers beside them on LM-O). The depth-free extractors
-# (PVNet, SegDriven, GDR-Net) mark every hypothesis' depth unknown, which DG-PnP reads as such.
+#   python train.py -m experiment=table1_extractors && python train.py -m experiment=table1            # synth, CPU sizes
+#   python train.py -m experiment=table1_extractors profile=smoke && python train.py -m experiment=table1 profile=smoke
+#   ... data=lmo profile=paper hydra/launcher=slurm
+# The DGECN row trains end to end with the composite loss (lambda4 = 0 for RANSAC-EPnP); the
+# PVNet, SegDriven and GDR-Net rows load their extractor, trained once by the first stage,
+# frozen, and train only the head (conf/table1_row/*.yaml). Every cell is tested from images
+# (instances from the segmentation). The SweepTableWriter writes table1.md/.csv/.tex into the
+# sweep directory (with the paper's numbers beside them on LM-O). The depth-free extractors
+# mark every hypothesis' depth as unknown, which DG-PnP reads as such.
 defaults:
   - override /model: dgecn
 task_name: table1
@@ -16,7 +18,7 @@ callbacks:
 hydra:
   sweeper:
     params:
-      extractor: dgecn,pvnet,segdriven,gdrnet
+      table1_row: dgecn,pvnet,segdriven,gdrnet
       pnp: dgpnp,pointnet,patch,ransac_epnp,bpnp
   callbacks:
     sweep_table:          # the one-row-per-job table, renamed so it does not overwrite table1.md

@@ -1,0 +1,20 @@
+# @package _global_
+# Table 1, first stage: train the PVNet, SegDriven and GDR-Net extractors once each (their own
+# losses; the RANSAC-EPnP head trains nothing, lambda4 = 0), into a path keyed by data, profile
+# and seed that experiment=table1's rows load:
+#   outputs/table1_extractors/<data>-<profile>-s<seed>/<extractor>/checkpoints/last.ckpt
+#   python train.py -m experiment=table1_extractors [profile=smoke] && python train.py -m experiment=table1 [profile=smoke]
+defaults:
+  - override /model: dgecn
+  - override /pnp: ransac_epnp
+task_name: table1_extractors
+callbacks:
+  pose_images: null
+  dgecn_images: null
+hydra:
+  sweep:
+    dir: ${paths.log_dir}/table1_extractors/${hydra.runtime.choices.data}-${hydra.runtime.choices.profile}-s${seed}
+    subdir: ${hydra:runtime.choices.extractor}
+  sweeper:
+    params:
+      extractor: pvnet,segdriven,gdrnet
