@@ -88,6 +88,14 @@ class DGECNExtractor(nn.Module):
         mask_threshold: a cell belongs to the object when its class probability exceeds this.
     """
 
+    #: each group's hypotheses share one 3D point (a keypoint); GDR-Net's do not
+    dense_x3d = False
+
+    @property
+    def map_channels(self) -> int | None:
+        """Channels of ``Correspondences.maps`` (2 offsets + a confidence per keypoint), or None."""
+        return 3 * self.num_groups
+
     def __init__(
         self,
         objects: Mapping[int, ObjectModel],

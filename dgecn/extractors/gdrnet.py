@@ -51,6 +51,13 @@ class GDRNetExtractor(DGECNExtractor):
         **kwargs: ``DGECNExtractor`` arguments; ``use_depth`` must stay false.
     """
 
+    dense_x3d = True
+
+    @property
+    def map_channels(self) -> int:
+        """GDR-Net's maps: normalised xyz (3), the cells' coordinates (2), region attention."""
+        return 5 + self.num_regions
+
     def __init__(self, objects: Mapping[int, ObjectModel], num_regions: int = 64, map_channels: int | None = None, xyz_weight: float = 1.0,
                  mask_weight: float = 1.0, region_weight: float = 1.0, **kwargs) -> None:
         if kwargs.get("use_depth", False):
@@ -60,7 +67,6 @@ class GDRNetExtractor(DGECNExtractor):
         self.num_regions = int(num_regions)
         if map_channels is not None and int(map_channels) != 5 + self.num_regions:
             raise ValueError(f"extractor.map_channels must be 5 + extractor.num_regions = {5 + self.num_regions}, got {map_channels}")
-        self.map_channels = 5 + self.num_regions
         self.weights = {"xyz": float(xyz_weight), "mask": float(mask_weight), "region": float(region_weight)}
         ids = self.obj_ids.tolist()
         lo = torch.stack([objects[i].points.float().min(0).values for i in ids])

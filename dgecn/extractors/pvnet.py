@@ -49,6 +49,8 @@ class PVNetExtractor(DGECNExtractor):
         **kwargs: ``DGECNExtractor`` arguments (backbone, RoI and grid sizes, segmentation).
     """
 
+    map_channels = None  # sparse form only
+
     def __init__(self, objects: Mapping[int, ObjectModel], inlier_cos: float = 0.999, vote_seed: int = 0, vector_weight: float = 1.0, **kwargs) -> None:
         super().__init__(objects, **kwargs)
         if not 0 < inlier_cos < 1:

@@ -46,6 +46,25 @@ def build_part(part: nn.Module | Callable[..., nn.Module] | None, objects: Mappi
     return part(objects=dict(objects))
 
 
+def check_head_reads_extractor(extractor: nn.Module | None, head: nn.Module) -> None:
+    """Fail at build time, naming both, when ``head`` cannot read what ``extractor`` gives: a
+    keypoint-only head (``needs_keypoint_groups``) on dense 3D points per group, or a head that
+    reads ``in_channels`` map channels from an extractor whose maps have another count or that
+    gives none."""
+    if extractor is None:
+        return
+    ext, hd = type(extractor).__name__, type(head).__name__
+    if getattr(head, "needs_keypoint_groups", False) and getattr(extractor, "dense_x3d", False):
+        raise ValueError(f"pnp head {hd} needs keypoint groups (one 3D point per group), but extractor {ext} gives a dense 3D point per hypothesis")
+    want = getattr(head, "in_channels", None) if getattr(head, "read_maps", False) else None
+    if want is not None and hasattr(extractor, "map_channels"):
+        have = extractor.map_channels
+        if have is None:
+            raise ValueError(f"pnp head {hd} reads dense maps (pnp.in_channels={want}), but extractor {ext} gives none: set pnp.in_channels=null (splat its hypotheses)")
+        if have != want:
+            raise ValueError(f"pnp head {hd} reads {want} map channels (pnp.in_channels), but extractor {ext} gives {have}: set pnp.in_channels={have}")
+
+
 @dataclass
 class PoseTargets:
     """The ground-truth instances of a batch, one row per instance a module estimates.

@@ -11,7 +11,7 @@ from torch import nn
 from ..extractors.base import Correspondences
 from ..objects import ObjectModel
 from ..pnp.base import PnPHead, PoseEstimate
-from .base import PoseModule, build_part, pose_targets
+from .base import PoseModule, build_part, check_head_reads_extractor, pose_targets
 
 __all__ = ["DGECN", "match_instances"]
 
@@ -67,6 +67,7 @@ class DGECN(PoseModule):
         super().__init__(objects, **base)
         self.save_plain_hyperparameters(ignore=["extractor", "head", "objects", "optimizer", "scheduler"])
         self.extractor = build_part(extractor, self.objects)
+        check_head_reads_extractor(self.extractor, head)
         self.head = head
         lam = dict(lambdas or {})
         unknown = sorted(set(lam) - set(LAMBDA_KEYS))

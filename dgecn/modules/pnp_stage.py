@@ -11,7 +11,7 @@ from ..extractors.base import Correspondences
 from ..losses import reprojection_loss
 from ..objects import ObjectModel
 from ..pnp.base import PnPHead, PoseEstimate
-from .base import PoseModule, build_part, pose_targets
+from .base import PoseModule, build_part, check_head_reads_extractor, pose_targets
 
 __all__ = ["PnPStage"]
 
@@ -47,6 +47,7 @@ class PnPStage(PoseModule):
             raise ValueError(f"model.reproj_weight must be >= 0, got {reproj_weight}")
         self.head = head
         self.extractor = build_part(extractor, self.objects)
+        check_head_reads_extractor(self.extractor, head)
         if self.extractor is not None:  # never trained here: a checkpoint's (model.init_from.extractor) or the simulator
             self.extractor.requires_grad_(False)
         self.freeze(self.freeze_names)

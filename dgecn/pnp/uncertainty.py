@@ -84,6 +84,7 @@ class UncertaintyPnP(PnPHead):
     """
 
     differentiable = False
+    needs_keypoint_groups = True
 
     def __init__(self, min_weight: float = 0.0, ridge: float = 1.0) -> None:
         super().__init__()
