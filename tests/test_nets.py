@@ -83,10 +83,15 @@ def test_efficientnet_lite0_features_strides_and_the_tf_same_padding():
     from dgecn.nets import EfficientNetLite0
     from dgecn.nets.efficientnet import SameConv2d
 
+    torch.manual_seed(0)
     m = EfficientNetLite0().eval()
     assert m.channels == (24, 40, 112, 320) and len(m._blocks) == 16
-    feats = m(torch.zeros(2, 3, 96, 128))
+    x = torch.rand(2, 3, 96, 128)
+    feats = m(x)
     assert [tuple(f.shape) for f in feats] == [(2, c, 96 // s, 128 // s) for c, s in zip(m.channels, m.strides)]
+    nchw = EfficientNetLite0(channels_last=False).eval()
+    nchw.load_state_dict(m.state_dict())
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(feats, nchw(x)))  # the memory format changes no value
     # TF "SAME": a 3x3 stride-2 conv on an even input pads 0 before and 1 after (odd: 1 and 1)
     torch.manual_seed(0)
     conv = SameConv2d(2, 3, 3, 2, bias=False)

@@ -21,11 +21,13 @@ BACKBONES = ("resnet", "efficientnet_lite0")
 
 def build_backbone(name: str = "resnet", **kwargs: Any) -> nn.Module:
     """``resnet`` takes ``depth`` and ``width``; ``efficientnet_lite0`` takes no size arguments
-    (its pretrained weights fix them; ``extractor/backbone=efficientnet_lite0`` has none)."""
+    (its pretrained weights fix them; ``extractor/backbone=efficientnet_lite0`` has none), only
+    ``channels_last``."""
     if name == "resnet":
         return ResNet(**kwargs)
     if name == "efficientnet_lite0":
-        if kwargs:
-            raise ValueError(f"extractor.backbone: efficientnet_lite0 takes no {sorted(kwargs)} (choose it with extractor/backbone=efficientnet_lite0)")
-        return EfficientNetLite0()
+        extra = sorted(set(kwargs) - {"channels_last"})
+        if extra:
+            raise ValueError(f"extractor.backbone: efficientnet_lite0 takes no {extra} (choose it with extractor/backbone=efficientnet_lite0)")
+        return EfficientNetLite0(**kwargs)
     raise ValueError(f"extractor.backbone.name must be one of {list(BACKBONES)}, got {name!r}")
