@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .resnet import BackboneWeightsError
+from .resnet import load_backbone_state
 
 __all__ = ["EfficientNetLite0", "LITE0_BLOCKS"]
 
@@ -123,22 +123,4 @@ class EfficientNetLite0(nn.Module):
         keys; the classifier keys (``_conv_head``, ``_bn1``, ``_fc``) are ignored and returned.
         A missing, unexpected or differently shaped key raises ``BackboneWeightsError`` naming
         ``source`` and the keys."""
-        if "state_dict" in state and isinstance(state["state_dict"], Mapping):
-            state = state["state_dict"]
-        head = ("_conv_head.", "_bn1.", "_fc.")
-        ignored = sorted(k for k in state if k.startswith(head))
-        given = {k: v for k, v in state.items() if not k.startswith(head)}
-        own = self.state_dict()
-        missing = sorted(k for k in own if k not in given and not k.endswith("num_batches_tracked"))
-        unexpected = sorted(k for k in given if k not in own)
-        shapes = sorted(f"{k}: {tuple(given[k].shape)} vs {tuple(own[k].shape)}" for k in own if k in given and given[k].shape != own[k].shape)
-        if missing or unexpected or shapes:
-            parts = [f"{source} does not fit EfficientNet-Lite0"]
-            for what, keys in (("missing keys", missing), ("unexpected keys", unexpected), ("shape mismatches (file vs model)", shapes)):
-                if keys:
-                    parts.append(f"{what} ({len(keys)}): {', '.join(keys[:8])}{' ...' if len(keys) > 8 else ''}")
-            raise BackboneWeightsError("; ".join(parts))
-        with torch.no_grad():
-            for k, v in given.items():
-                own[k].copy_(v)
-        return ignored
+        return load_backbone_state(self, state, ("_conv_head.", "_bn1.", "_fc."), source, "EfficientNet-Lite0")

@@ -18,11 +18,36 @@ from collections.abc import Mapping
 import torch
 from torch import nn
 
-__all__ = ["ResNet", "BasicBlock", "Bottleneck", "RESNET_LAYERS", "BackboneWeightsError"]
+__all__ = ["ResNet", "BasicBlock", "Bottleneck", "RESNET_LAYERS", "BackboneWeightsError", "load_backbone_state"]
 
 
 class BackboneWeightsError(ValueError):
     """A state dict does not fit the backbone (names the keys that differ)."""
+
+
+def load_backbone_state(module: nn.Module, state: Mapping[str, torch.Tensor], head: tuple[str, ...], source: str, label: str) -> list[str]:
+    """Copy ``state`` into ``module`` strictly over its keys; the classifier keys (prefixes
+    ``head``) are ignored and returned, BatchNorm's ``num_batches_tracked`` may be absent, a
+    ``{"state_dict": ...}`` wrapper is unwrapped. A missing, unexpected or differently shaped
+    key raises ``BackboneWeightsError`` naming ``source``, ``label`` and the keys."""
+    if "state_dict" in state and isinstance(state["state_dict"], Mapping):  # a Lightning-style wrapper
+        state = state["state_dict"]
+    ignored = sorted(k for k in state if k.startswith(head))
+    given = {k: v for k, v in state.items() if not k.startswith(head)}
+    own = module.state_dict()
+    missing = sorted(k for k in own if k not in given and not k.endswith("num_batches_tracked"))
+    unexpected = sorted(k for k in given if k not in own)
+    shapes = sorted(f"{k}: {tuple(given[k].shape)} vs {tuple(own[k].shape)}" for k in own if k in given and given[k].shape != own[k].shape)
+    if missing or unexpected or shapes:
+        parts = [f"{source} does not fit {label}"]
+        for what, keys in (("missing keys", missing), ("unexpected keys", unexpected), ("shape mismatches (file vs model)", shapes)):
+            if keys:
+                parts.append(f"{what} ({len(keys)}): {', '.join(keys[:8])}{' ...' if len(keys) > 8 else ''}")
+        raise BackboneWeightsError("; ".join(parts))
+    with torch.no_grad():
+        for k, v in given.items():
+            own[k].copy_(v)
+    return ignored
 
 
 class BasicBlock(nn.Module):
@@ -140,23 +165,6 @@ class ResNet(nn.Module):
         key, or a shape that differs (e.g. ``width != 1``), raises ``BackboneWeightsError``
         naming ``source`` and the keys.
         """
-        if "state_dict" in state and isinstance(state["state_dict"], Mapping):  # a Lightning-style wrapper
-            state = state["state_dict"]
-        ignored = sorted(k for k in state if k.startswith("fc."))
-        given = {k: v for k, v in state.items() if not k.startswith("fc.")}
-        own = self.state_dict()
-        missing = sorted(k for k in own if k not in given and not k.endswith("num_batches_tracked"))
-        unexpected = sorted(k for k in given if k not in own)
-        shapes = sorted(f"{k}: {tuple(given[k].shape)} vs {tuple(own[k].shape)}" for k in own if k in given and given[k].shape != own[k].shape)
-        if missing or unexpected or shapes:
-            parts = [f"{source} does not fit ResNet-{self.depth} (width {self.width:g})"]
-            for what, keys in (("missing keys", missing), ("unexpected keys", unexpected), ("shape mismatches (file vs model)", shapes)):
-                if keys:
-                    parts.append(f"{what} ({len(keys)}): {', '.join(keys[:8])}{' ...' if len(keys) > 8 else ''}")
-            raise BackboneWeightsError("; ".join(parts))
-        with torch.no_grad():
-            for k, v in given.items():
-                own[k].copy_(v)
-        return ignored
+        return load_backbone_state(self, state, ("fc.",), source, f"ResNet-{self.depth} (width {self.width:g})")
 
     load_pretrained_state_dict = load_torchvision_state_dict  # the interface every backbone shares

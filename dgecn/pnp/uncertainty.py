@@ -17,6 +17,7 @@ from scipy.optimize import least_squares
 
 from ..extractors.base import Correspondences
 from .base import PnPHead, PoseEstimate
+from .oracle import solve_pnp_inliers
 from .ransac_epnp import checked_pose
 
 __all__ = ["UncertaintyPnP", "keypoint_distributions", "uncertainty_pnp"]
@@ -50,17 +51,11 @@ def uncertainty_pnp(x3d: np.ndarray, mean: np.ndarray, cov: np.ndarray, K: np.nd
     """One instance: ``x3d (G, 3)`` metres, ``mean (G, 2)``, ``cov (G, 2, 2)`` pixels; ``K (3, 3)``.
     Returns ``R (3, 3)``, ``t (3,)`` metres and ok (at least 4 groups, a finite pose in front
     of the camera)."""
-    eye, zero = np.eye(3), np.zeros(3)
-    if x3d.shape[0] < 4:
-        return eye, zero, False
+    R0, t0, ok = solve_pnp_inliers(x3d, mean, K)  # EPnP + LM on the means (at least 4)
+    if not ok:
+        return R0, t0, False
     x3d, mean, K = (np.ascontiguousarray(a, dtype=np.float64) for a in (x3d, mean, K))
-    try:
-        ok, rvec, tvec = cv2.solvePnP(x3d, mean, K, None, flags=cv2.SOLVEPNP_EPNP)
-        if not ok:
-            return eye, zero, False
-        rvec, tvec = cv2.solvePnPRefineLM(x3d, mean, K, None, rvec, tvec)
-    except cv2.error:
-        return eye, zero, False
+    rvec, tvec = cv2.Rodrigues(R0)[0], t0.reshape(3, 1)
     # whitening: L_g^T L_g = Sigma_g^-1, residual' = L_g r_g
     white = np.linalg.cholesky(np.linalg.inv(cov)).transpose(0, 2, 1)  # (G, 2, 2) upper: L_g
 
