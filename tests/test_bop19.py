@@ -1,6 +1,5 @@
 """BOP 2019 errors (MSSD, MSPD) on hand-built cases, and the greedy per-threshold matching."""
 
-import math
 
 import numpy as np
 import pytest

@@ -10,7 +10,7 @@ from hydra import compose, initialize_config_dir
 from hydra.utils import instantiate
 
 from datamodules.sphere import SphereDataset, collate_correspondence_samples, cube_keypoints
-from dgecn.geometry import axis_angle_to_matrix, egocentric_to_allocentric, project, transform, view_rotation
+from dgecn.geometry import axis_angle_to_matrix, egocentric_to_allocentric, project, transform
 from dgecn.modules.schedules import warmup_cosine
 from dgecn.pnp import DGPnP, PatchPnP, PointNetPnP
 from dgecn.pnp.clusters import cluster_frame, meanshift

@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import torch
-from torch import nn
 
 from ..extractors.base import Correspondences
 from .clusters import ClusterFrame
