@@ -54,6 +54,22 @@ def root(tmp_path_factory):
     return tiny_synth_root(tmp_path_factory)
 
 
+@pytest.fixture(scope="module")
+def dm(root):
+    """A BOP datamodule on it (no augmentation, 2 neighbour views), set up for fitting."""
+    from datamodules.bop import BOPDataModule
+
+    dm = BOPDataModule(root=str(root), batch_size=2, augment=None, num_neighbours=2)
+    dm.setup("fit")
+    return dm
+
+
+@pytest.fixture(scope="module")
+def batch(dm):
+    """Its first validation batch (2 images and their instances)."""
+    return next(iter(dm.val_dataloader()))
+
+
 @pytest.fixture
 def copy(root, tmp_path):
     """A writable copy of it, for tests that corrupt files."""

@@ -194,13 +194,10 @@ def test_predict_rejects_a_checkpoint_of_a_pnp_stage_and_a_missing_config(tmp_pa
     ("pvnet", ["pnp=patch", "pnp.in_channels=69"], r"PatchPnP reads dense maps \(pnp.in_channels=69\), but extractor PVNetExtractor gives none"),
     ("gdrnet", ["pnp=patch", "pnp.in_channels=27"], r"PatchPnP reads 27 map channels .* extractor GDRNetExtractor gives 69: set pnp.in_channels=69"),
 ])
-def test_a_head_that_cannot_read_the_extractor_fails_at_build_time_naming_both(tmp_path_factory, extractor, pnp, message):
+def test_a_head_that_cannot_read_the_extractor_fails_at_build_time_naming_both(dm, extractor, pnp, message):
     from hydra.utils import instantiate
-
-    from .synth_fixture import tiny_synth_root
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"extractor={extractor}", *pnp, "extractor.backbone.width=0.25", "paths.output_dir=unused"])
-    objects = BOPDataModule(root=str(tiny_synth_root(tmp_path_factory)), batch_size=1).objects
     with pytest.raises(ValueError, match=message):
-        instantiate(cfg.model, _partial_=True)(objects=objects)
+        instantiate(cfg.model, _partial_=True)(objects=dm.objects)

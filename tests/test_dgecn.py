@@ -16,27 +16,9 @@ from dgecn.modules import DGECN, match_instances, pose_targets
 from dgecn.nets import KNNFeatureAggregation, drn_refine, instances_from_segmentation
 from dgecn.pnp import DGPnP, RansacEPnP
 
-from .synth_fixture import tiny_synth_root
 
 SMALL = dict(backbone={"depth": 18, "width": 0.25}, fpn_channels=16, roi_size=64, out_size=16, depth_channels=8, fuse_channels=16,
              kfa={"k": 4, "channels": 8, "hidden": 8}, depth={"min_depth": 0.2, "max_depth": 1.2}, num_hypotheses=16)
-
-
-@pytest.fixture(scope="module")
-def root(tmp_path_factory):
-    return tiny_synth_root(tmp_path_factory)
-
-
-@pytest.fixture(scope="module")
-def dm(root):
-    dm = BOPDataModule(root=str(root), batch_size=2, augment=None, num_neighbours=2)
-    dm.setup("fit")
-    return dm
-
-
-@pytest.fixture(scope="module")
-def batch(dm):
-    return next(iter(dm.val_dataloader()))
 
 
 # ------------------------------------------------------------------ RoIs

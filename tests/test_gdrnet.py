@@ -4,34 +4,23 @@ import numpy as np
 import pytest
 import torch
 
-from datamodules.bop import BOPDataModule
 from dgecn.extractors import GDRNetExtractor
 from dgecn.pnp.oracle import solve_pnp_inliers
-
-from .synth_fixture import tiny_synth_root
 
 SMALL = dict(backbone={"depth": 18, "width": 0.25}, fpn_channels=16, roi_size=64, out_size=16, fuse_channels=16, num_hypotheses=16, num_regions=64)
 
 
-@pytest.fixture(scope="module")
-def data(tmp_path_factory):
-    dm = BOPDataModule(root=str(tiny_synth_root(tmp_path_factory)), batch_size=2, augment=None, num_neighbours=2)
-    dm.setup("fit")
-    return dm, next(iter(dm.val_dataloader()))
-
-
-def test_gdrnet_losses_and_both_forms(data):
-    dm, b = data
+def test_gdrnet_losses_and_both_forms(dm, batch):
     torch.manual_seed(0)
     ext = GDRNetExtractor(dm.objects, **SMALL)
-    out = ext(b)
-    terms = ext.losses(out, b)
+    out = ext(batch)
+    terms = ext.losses(out, batch)
     assert set(terms) == {"loss_seg", "loss_kp", "loss_xyz", "loss_mask", "loss_region"}
     assert all(torch.isfinite(v) for v in terms.values())
     assert float(terms["loss_kp"]) == pytest.approx(float(terms["loss_xyz"] + terms["loss_mask"] + terms["loss_region"]), rel=1e-5)
     out["roi"]["vis_logit"] = torch.full_like(out["roi"]["vis_logit"], 5.0)  # every cell inside
-    corr = ext.correspondences(out, b)
-    n = b["inst"]["obj_id"].shape[0]
+    corr = ext.correspondences(out, batch)
+    n = batch["inst"]["obj_id"].shape[0]
     assert corr.maps.shape == (n, ext.map_channels, 16, 16) and ext.map_channels == 69 and corr.mask.all()
     assert corr.x3d.shape == (n, 9, 16, 3) and corr.valid.any()
     (corr.x3d * corr.valid[..., None]).sum().backward()  # L_p reaches the xyz head through x3d
@@ -42,18 +31,17 @@ def test_gdrnet_losses_and_both_forms(data):
         GDRNetExtractor(dm.objects, **SMALL, use_depth=True)
 
 
-def test_the_gt_maps_give_the_gt_pose_through_the_sparse_form(data):
+def test_the_gt_maps_give_the_gt_pose_through_the_sparse_form(dm, batch):
     """With the datamodule's xyz and mask targets in place of the predictions, EPnP + LM on the
     sparse pairs (cell, xyz) recovers each instance's GT pose."""
-    dm, b = data
     ext = GDRNetExtractor(dm.objects, **{**SMALL, "roi_size": 256, "out_size": 64, "num_hypotheses": 512}).eval()  # data.out_size: no pooling
     with torch.no_grad():
-        out = ext(b)
-    xyz_t, mask_t, _ = ext._targets(b)
+        out = ext(batch)
+    xyz_t, mask_t, _ = ext._targets(batch)
     out["roi"]["xyz"] = xyz_t
     out["roi"]["vis_logit"] = torch.where(mask_t, 10.0, -10.0)
-    corr = ext.correspondences(out, b)
-    inst = b["inst"]
+    corr = ext.correspondences(out, batch)
+    inst = batch["inst"]
     checked = 0
     for i in range(corr.num_instances):
         m = corr.valid[i].reshape(-1).numpy()
@@ -67,11 +55,10 @@ def test_the_gt_maps_give_the_gt_pose_through_the_sparse_form(data):
     assert checked >= 2
 
 
-def test_targets_on_a_coarser_grid_are_the_masked_block_means(data):
-    dm, b = data
+def test_targets_on_a_coarser_grid_are_the_masked_block_means(dm, batch):
     ext = GDRNetExtractor(dm.objects, **SMALL)  # grid 16, data.out_size 64
-    xyz, mask, regions = ext._targets(b)
-    fine = b["inst"]["xyz"]
+    xyz, mask, regions = ext._targets(batch)
+    fine = batch["inst"]["xyz"]
     known = (fine.abs().sum(1) > 0)
     i, v, u = torch.nonzero(mask)[0]
     block, kb = fine[i, :, 4 * v : 4 * v + 4, 4 * u : 4 * u + 4], known[i, 4 * v : 4 * v + 4, 4 * u : 4 * u + 4]

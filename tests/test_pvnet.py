@@ -3,34 +3,23 @@
 import pytest
 import torch
 
-from datamodules.bop import BOPDataModule
 from dgecn.extractors import PVNetExtractor
 from dgecn.geometry import roi_cell_to_image
-
-from .synth_fixture import tiny_synth_root
 
 SMALL = dict(backbone={"depth": 18, "width": 0.25}, fpn_channels=16, roi_size=64, out_size=16, fuse_channels=16, use_depth=False,
              num_hypotheses=32, seg_gamma=0.0)
 
 
-@pytest.fixture(scope="module")
-def batch(tmp_path_factory):
-    dm = BOPDataModule(root=str(tiny_synth_root(tmp_path_factory)), batch_size=2, augment=None, num_neighbours=2)
-    dm.setup("fit")
-    return dm, next(iter(dm.val_dataloader()))
-
-
-def test_pvnet_losses_and_correspondences_have_the_contract_shapes(batch):
-    dm, b = batch
+def test_pvnet_losses_and_correspondences_have_the_contract_shapes(dm, batch):
     torch.manual_seed(0)
     ext = PVNetExtractor(dm.objects, **SMALL)
-    out = ext(b)
-    terms = ext.losses(out, b)
+    out = ext(batch)
+    terms = ext.losses(out, batch)
     assert set(terms) == {"loss_seg", "loss_kp", "loss_vec"} and all(torch.isfinite(v) for v in terms.values())
     assert float(terms["loss_kp"]) == pytest.approx(float(terms["loss_vec"]))  # vector_weight 1 here
     out["roi"]["mask_prob"] = torch.ones_like(out["roi"]["mask_prob"])  # the untrained segmentation finds nothing
-    corr = ext.correspondences(out, b)
-    n = b["inst"]["obj_id"].shape[0]
+    corr = ext.correspondences(out, batch)
+    n = batch["inst"]["obj_id"].shape[0]
     assert corr.x2d.shape == (n, 9, 32, 2) and corr.feat.shape == (n, 9, 32, 6)
     assert ((corr.weight >= 0) & (corr.weight <= 1)).all() and (corr.feat[..., :3] == 0).all()  # no depth
     assert corr.valid.float().mean() > 0.9
@@ -41,20 +30,19 @@ def test_pvnet_losses_and_correspondences_have_the_contract_shapes(batch):
         PVNetExtractor(dm.objects, **SMALL, inlier_cos=1.5)
 
 
-def test_the_gt_vector_field_votes_the_gt_keypoints(batch):
+def test_the_gt_vector_field_votes_the_gt_keypoints(dm, batch):
     """With the GT unit vectors and the GT mask in place of the predictions, the hypothesis with
     the largest inlier ratio of every keypoint is the keypoint's projection."""
-    dm, b = batch
     ext = PVNetExtractor(dm.objects, **SMALL).eval()
     with torch.no_grad():
-        out = ext(b)
+        out = ext(batch)
     roi, rois = out["roi"], out["rois"]
-    kp = ext.gt_keypoint_cells(b, roi)  # (n, G, 2) cells
+    kp = ext.gt_keypoint_cells(batch, roi)  # (n, G, 2) cells
     to_kp = kp[:, :, None, None] - roi["cells"]
     roi["vectors"] = to_kp / to_kp.norm(dim=-1, keepdim=True).clamp_min(1e-6)
-    mask = ext.gt_mask_cells(b, rois)
+    mask = ext.gt_mask_cells(batch, rois)
     roi["mask_prob"] = mask.float()
-    corr = ext.correspondences(out, b)
+    corr = ext.correspondences(out, batch)
     big = mask.flatten(1).sum(1) >= 8  # instances with a usable mask
     best = corr.weight.argmax(-1, keepdim=True)  # (n, G, 1)
     top = torch.gather(corr.x2d, 2, best[..., None].expand(-1, -1, 1, 2))[:, :, 0]

@@ -3,10 +3,7 @@
 import pytest
 import torch
 
-from datamodules.bop import BOPDataModule
 from dgecn.extractors import SegDrivenExtractor, bbox_keypoints
-
-from .synth_fixture import tiny_synth_root
 
 SMALL = dict(backbone={"depth": 18, "width": 0.25}, fpn_channels=16, roi_size=64, out_size=16, fuse_channels=16, num_hypotheses=16)
 
@@ -20,18 +17,15 @@ def test_bbox_keypoints_are_the_box_corners_and_centre():
     assert {tuple(v.tolist()) for v in kp[:8]} == {(x, y, z) for x in (0.0, 0.2) for y in (-0.1, 0.1) for z in (0.0, 0.05)}
 
 
-def test_segdriven_uses_its_keypoints_in_losses_and_correspondences(tmp_path_factory):
-    dm = BOPDataModule(root=str(tiny_synth_root(tmp_path_factory)), batch_size=2, augment=None, num_neighbours=2)
-    dm.setup("fit")
-    b = next(iter(dm.val_dataloader()))
+def test_segdriven_uses_its_keypoints_in_losses_and_correspondences(dm, batch):
     ext = SegDrivenExtractor(dm.objects, **SMALL)
-    oid = int(b["inst"]["obj_id"][0])
+    oid = int(batch["inst"]["obj_id"][0])
     assert torch.allclose(ext.keypoints_of(torch.tensor([oid]))[0], bbox_keypoints(dm.objects[oid].points.float()))
     assert ext.depth_net is None and ext.kfa is None
-    out = ext(b)
-    terms = ext.losses(out, b)
+    out = ext(batch)
+    terms = ext.losses(out, batch)
     assert set(terms) == {"loss_seg", "loss_kp", "loss_kp_dist"} and all(torch.isfinite(v) for v in terms.values())
-    corr = ext.correspondences(out, b)
+    corr = ext.correspondences(out, batch)
     assert torch.allclose(corr.x3d[0, :, 0], bbox_keypoints(dm.objects[oid].points.float()))
     fps = SegDrivenExtractor(dm.objects, keypoints="fps", **SMALL)
     assert torch.allclose(fps.keypoints_of(torch.tensor([oid]))[0], dm.objects[oid].keypoints[:9].float())
