@@ -81,11 +81,12 @@ def test_every_multirun_has_the_sweep_table_callback():
 
 
 # ------------------------------------------------------------------ the paper's Tables 1 and 4
-def table_job(root, num, extractor, pnp, per_object, data="synth", choices=None, overrides=(), auc=None):
+def table_job(root, num, extractor, pnp, per_object, data="synth", choices=None, overrides=(), auc=None, extra=None):
     d = root / str(num)
     d.mkdir(parents=True)
     mean = sum(per_object.values()) / len(per_object)
-    row = {"split": "test", "add_recall_0.1d": mean, "auc_adds": auc, "n": 10, "per_object": {o: {"ad_0.1d": v} for o, v in per_object.items()}}
+    row = {"split": "test", "add_recall_0.1d": mean, "auc_adds": auc, "n": 10, "per_object": {o: {"ad_0.1d": v} for o, v in per_object.items()},
+           **(extra or {})}
     payload = {"choices": {"extractor": extractor, "pnp": pnp, "data": data, **(choices or {})}, "overrides": list(overrides),
                "per_condition": [row], "symmetric": ["brick"]}
     (d / "metrics.json").write_text(json.dumps(payload))
@@ -95,14 +96,21 @@ def test_table1_is_written_in_the_papers_layout(tmp_path):
     # written out of order: the table orders extractors and heads as the paper does
     table_job(tmp_path, 0, "pvnet", "bpnp", {"drill": 10.0, "brick": 20.0})
     table_job(tmp_path, 1, "dgecn", "ransac_epnp", {"drill": 30.0, "brick": 40.0})
-    table_job(tmp_path, 2, "dgecn", "dgpnp", {"drill": 50.0, "brick": 70.0})
+    table_job(tmp_path, 2, "dgecn", "dgpnp", {"drill": 50.0, "brick": 70.0}, auc=81.25,
+              extra={"rep_recall_5px": 12.5, "ar": 33.0, "add_mean": 0.0784, "n_invalid": 3})
     paths = write_tables(tmp_path, ["table1"])
-    assert sorted(p.name for p in paths) == ["table1.csv", "table1.md", "table1.tex"]
+    assert sorted(p.name for p in paths) == ["table1.csv", "table1.md", "table1.tex", "table1_summary.csv"]
     md = (tmp_path / "table1.md").read_text().splitlines()
     assert md[2] == "| 2D-3D extractor | PnP type | drill | brick (s) | Mean |"
     assert md[4] == "| DGECN | DG-PnP | 50.0 | 70.0 | 60.0 |"
     assert md[5] == "|  | RANSAC-based PnP | 30.0 | 40.0 | 35.0 |" and md[6] == "| PVNet | BPnP | 10.0 | 20.0 | 15.0 |"
     assert "paper" not in "\n".join(md)  # not LM-O: no reference block
+    # the second block: each cell's mean recalls, its mean ADD in mm, and the instances with no pose
+    i = md.index("| 2D-3D extractor | PnP type | ADD(-S)@0.1d | AUC of ADD-S | REP@5px | AR (MSSD, MSPD) | mean ADD (mm) | no pose / n |")
+    assert md[i + 2] == "| DGECN | DG-PnP | 60.0 | 81.2 | 12.5 | 33.0 | 78 | 3 / 10 |"
+    assert md[i + 4] == "| PVNet | BPnP | 15.0 | – | – | – | – | 0 / 10 |"
+    summary = list(csv.DictReader((tmp_path / "table1_summary.csv").open()))
+    assert summary[0]["auc_adds"] == "81.25" and summary[0]["add_mean"] == "0.0784" and summary[2]["auc_adds"] == ""
     rows = list(csv.DictReader((tmp_path / "table1.csv").open()))
     assert [(r["extractor"], r["pnp"], r["mean"]) for r in rows] == [("dgecn", "dgpnp", "60.0"), ("dgecn", "ransac_epnp", "35.0"), ("pvnet", "bpnp", "15.0")]
     tex = (tmp_path / "table1.tex").read_text()
@@ -142,10 +150,10 @@ def test_profile_smoke_runs_every_table1_cell_and_writes_the_table(tmp_path):
     # without the first stage a row names the checkpoint it needs
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", "table1_row=pvnet", "pnp=dgpnp", *common, f"hydra.sweep.dir={sweep}"],
                        cwd=root, capture_output=True, text=True, timeout=900)
-    assert p.returncode != 0 and "table1_extractors/synth-smoke-s42/pvnet/checkpoints/last.ckpt: no such file" in p.stderr
+    assert p.returncode != 0 and "table1_extractors/synth-smoke-resnet-s42/pvnet/checkpoints/last.ckpt: no such file" in p.stderr
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1_extractors", *common], cwd=root, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
-    assert {c.parent.parent.name for c in (tmp_path / "table1_extractors" / "synth-smoke-s42").glob("*/checkpoints/last.ckpt")} == {"pvnet", "segdriven", "gdrnet"}
+    assert {c.parent.parent.name for c in (tmp_path / "table1_extractors" / "synth-smoke-resnet-s42").glob("*/checkpoints/last.ckpt")} == {"pvnet", "segdriven", "gdrnet"}
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", *common, f"hydra.sweep.dir={sweep}"], cwd=root, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     tmp_path = sweep

@@ -2,7 +2,7 @@
 # Table 1, first stage: train the PVNet, SegDriven and GDR-Net extractors once each (their own
 # losses; the RANSAC-EPnP head trains nothing, lambda4 = 0), into a path keyed by data, profile
 # and seed that experiment=table1's rows load:
-#   outputs/table1_extractors/<data>-<profile>-s<seed>/<extractor>/checkpoints/last.ckpt
+#   outputs/table1_extractors/<data>-<profile>-<backbone>-s<seed>/<extractor>/checkpoints/last.ckpt
 #   python train.py -m experiment=table1_extractors [profile=smoke] && python train.py -m experiment=table1 [profile=smoke]
 defaults:
   - override /model: dgecn
@@ -13,7 +13,7 @@ callbacks:
   dgecn_images: null
 hydra:
   sweep:
-    dir: ${paths.log_dir}/table1_extractors/${hydra.runtime.choices.data}-${hydra.runtime.choices.profile}-s${seed}
+    dir: ${paths.log_dir}/table1_extractors/${hydra.runtime.choices.data}-${hydra.runtime.choices.profile}-${hydra.runtime.choices.extractor/backbone}-s${seed}
     subdir: ${hydra:runtime.choices.extractor}
   sweeper:
     params:

@@ -1,9 +1,10 @@
 # @package _global_
 # Table 1, segdriven row: the extractor trained once by `python train.py -m experiment=table1_extractors`
-# (same data, profile and seed), loaded frozen; each cell trains only its head (L_p).
+# (same data, profile, backbone and seed), loaded frozen; each cell trains only its head (L_p).
 defaults:
   - override /extractor: segdriven
 model:
   init_from:
-    extractor: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-s${seed}/segdriven/checkpoints/last.ckpt
+    extractor: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${hydra:runtime.choices.extractor/backbone}-s${seed}/segdriven/checkpoints/last.ckpt
   freeze: [extractor]
+  pose_from_step: 0       # the extractor is trained: the head learns from the first step
