@@ -91,9 +91,34 @@ def table1_rows(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
                 objects.append(o)
         symmetric |= set(run.get("symmetric", []))
         data = data or ch.get("data")
-        rows.append({"extractor": ch["extractor"], "pnp": ch["pnp"], "values": values, "mean": c["add_recall_0.1d"], "run_dir": run["run_dir"]})
+        rows.append({"extractor": ch["extractor"], "pnp": ch["pnp"], "values": values, "mean": c["add_recall_0.1d"], "run_dir": run["run_dir"],
+                     **{k: c.get(k) for k in SUMMARY_KEYS}})
     rows.sort(key=lambda r: _cell_key(r["extractor"], r["pnp"]))
     return {"objects": objects, "symmetric": sorted(symmetric), "data": data, "rows": rows}
+
+
+# the finer measures of each cell (the second block of table1.md, table1_summary.csv): they still
+# separate cells whose recalls at 0.1 d are small (short CPU runs)
+SUMMARY_KEYS = ("auc_adds", "rep_recall_5px", "ar", "add_mean", "n", "n_invalid")
+SUMMARY_LABELS = ["ADD(-S)@0.1d", "AUC of ADD-S", "REP@5px", "AR (MSSD, MSPD)", "mean ADD (mm)", "no pose / n"]
+
+
+def _summary_cells(r: dict[str, Any]) -> list[str]:
+    pct = lambda v: "–" if v is None else f"{v:.1f}"  # noqa: E731
+    mm = "–" if r.get("add_mean") is None or r["add_mean"] != r["add_mean"] else f"{1000.0 * r['add_mean']:.0f}"
+    inv = "–" if r.get("n") is None else f"{r.get('n_invalid') or 0} / {r['n']}"
+    return [pct(r["mean"]), pct(r.get("auc_adds")), pct(r.get("rep_recall_5px")), pct(r.get("ar")), mm, inv]
+
+
+def _summary_lines(t: dict[str, Any]) -> list[str]:
+    head = ["2D-3D extractor", "PnP type"] + SUMMARY_LABELS
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    last = None
+    for r in t["rows"]:
+        ext = EXTRACTOR_LABELS.get(r["extractor"], r["extractor"]) if r["extractor"] != last else ""
+        last = r["extractor"]
+        lines.append("| " + " | ".join([ext, HEAD_LABELS.get(r["pnp"], r["pnp"])] + _summary_cells(r)) + " |")
+    return lines
 
 
 def _table1_lines(t: dict[str, Any], fmt: str) -> list[str]:
@@ -125,11 +150,13 @@ def _paper_table1_lines(fmt: str) -> list[str]:
 
 
 def write_table1(t: dict[str, Any], out_dir: str | Path) -> list[Path]:
-    """``table1.md``, ``table1.csv``, ``table1.tex`` in ``out_dir``."""
+    """``table1.md`` (the paper's layout, then each cell's finer measures), ``table1.csv``,
+    ``table1_summary.csv`` (those measures; ``add_mean`` in metres) and ``table1.tex`` in ``out_dir``."""
     out = Path(out_dir)
-    md, cs, tex = out / "table1.md", out / "table1.csv", out / "table1.tex"
+    md, cs, tex, summary = out / "table1.md", out / "table1.csv", out / "table1.tex", out / "table1_summary.csv"
     lmo = t.get("data") == "lmo"
     text = [f"# Table 1: ADD(-S)@0.1d (%) per object, {t.get('data') or 'the sweep'}'s test split", ""] + _table1_lines(t, "md")
+    text += ["", "Each cell's mean recalls (%), mean plain ADD of its poses and the instances with no pose:", ""] + _summary_lines(t)
     if lmo:
         text += ["", "The paper's Table 1 (LM-O), for reference:", ""] + _paper_table1_lines("md")
     md.write_text("\n".join(text) + "\n")
@@ -138,9 +165,14 @@ def write_table1(t: dict[str, Any], out_dir: str | Path) -> list[Path]:
         w.writerow(["extractor", "pnp"] + t["objects"] + ["mean"])
         for r in t["rows"]:
             w.writerow([r["extractor"], r["pnp"]] + [r["values"].get(o, "") for o in t["objects"]] + [r["mean"]])
+    with summary.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["extractor", "pnp", "add_recall_0.1d", *SUMMARY_KEYS])
+        for r in t["rows"]:
+            w.writerow([r["extractor"], r["pnp"], r["mean"], *(r.get(k) for k in SUMMARY_KEYS)])
     tex_lines = _table1_lines(t, "tex") + (["", "% the paper's Table 1 (LM-O)"] + _paper_table1_lines("tex") if lmo else [])
     tex.write_text("\n".join(tex_lines) + "\n")
-    return [md, cs, tex]
+    return [md, cs, summary, tex]
 
 
 def table4_rows(runs: Sequence[dict[str, Any]]) -> dict[str, Any]:
