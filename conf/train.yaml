@@ -17,6 +17,7 @@ defaults:
   - depth_ablation: null   # both | extractor_only | pnp_only | none: the depth cells of Table 4
   - table1_row: null       # dgecn | pvnet | segdriven | gdrnet: a row of Table 1 (experiment=table1)
   - experiment: null
+  - optional experiment_sizing: ${experiment}_${profile}_${data}   # an experiment's own sizes: conf/experiment_sizing/<experiment>_<profile>_<data>.yaml
   - debug: null
 
 task_name: train

@@ -414,7 +414,21 @@ def test_profiles_size_each_data_set(profile, data):
                 assert (cfg.data.synth.scenes, cfg.trainer.max_epochs) == (64, 10)
             else:  # no cpu_long sizing for the BOP datasets yet: only the backbone changes
                 assert cfg.data == base.data and cfg.trainer == base.trainer
+        elif data == "synth":  # Table 1's first stage on synth: 12 epochs, L_p from step 60; the network as the defaults
+            assert (cfg.trainer.max_epochs, cfg.model.pose_from_step) == (12, 60)
+            assert cfg.extractor == base.extractor and cfg.data == base.data
         else:  # the defaults are the CPU sizes
             assert cfg == base
     else:
         assert (cfg.data.num_train, cfg.trainer.max_epochs) == ((16000, 2) if profile == "cpu" else (20000, 200))
+
+
+@pytest.mark.parametrize("experiment, epochs", [("table1", 4), ("table4", 8), ("table1_extractors", 12)])
+def test_an_experiment_has_its_own_sizes_per_profile_and_data(experiment, epochs):
+    """conf/experiment_sizing/<experiment>_<profile>_<data>.yaml follows the experiment: Table 1's
+    cells (4 epochs) and Table 4's (8) at profile=cpu on synth; Table 1's first stage keeps the
+    profile's 12; a profile without one (smoke) keeps its own."""
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cpu = compose("train", overrides=[f"experiment={experiment}", "profile=cpu", "paths.output_dir=unused"])
+        smoke = compose("train", overrides=[f"experiment={experiment}", "profile=smoke", "paths.output_dir=unused"])
+    assert cpu.trainer.max_epochs == epochs and smoke.trainer.max_epochs == 1

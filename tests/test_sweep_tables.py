@@ -138,7 +138,7 @@ def test_table1_on_lmo_adds_the_papers_numbers_and_table4_reads_the_depth_cells(
 
 
 def test_profile_smoke_runs_every_table1_cell_and_writes_the_table(tmp_path):
-    """experiment=table1_extractors then experiment=table1, profile=smoke: the three extractors
+    """experiment=table1_extractors then experiment=table1, profile=smoke: the four extractors
     trained once at their keyed paths, then 4 extractors x 5 heads, 20 filled cells."""
     import subprocess
     import sys
@@ -153,7 +153,7 @@ def test_profile_smoke_runs_every_table1_cell_and_writes_the_table(tmp_path):
     assert p.returncode != 0 and "table1_extractors/synth-smoke-resnet-s42/pvnet/checkpoints/last.ckpt: no such file" in p.stderr
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1_extractors", *common], cwd=root, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
-    assert {c.parent.parent.name for c in (tmp_path / "table1_extractors" / "synth-smoke-resnet-s42").glob("*/checkpoints/last.ckpt")} == {"pvnet", "segdriven", "gdrnet"}
+    assert {c.parent.parent.name for c in (tmp_path / "table1_extractors" / "synth-smoke-resnet-s42").glob("*/checkpoints/last.ckpt")} == {"dgecn", "pvnet", "segdriven", "gdrnet"}
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", *common, f"hydra.sweep.dir={sweep}"], cwd=root, capture_output=True, text=True, timeout=900)
     assert p.returncode == 0, p.stderr[-3000:]
     tmp_path = sweep

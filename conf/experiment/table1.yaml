@@ -3,9 +3,10 @@
 #   python train.py -m experiment=table1_extractors && python train.py -m experiment=table1            # synth, CPU sizes
 #   python train.py -m experiment=table1_extractors profile=smoke && python train.py -m experiment=table1 profile=smoke
 #   ... data=lmo profile=paper hydra/launcher=slurm
-# The DGECN row trains end to end with the composite loss (lambda4 = 0 for RANSAC-EPnP); the
-# PVNet, SegDriven and GDR-Net rows load their extractor, trained once by the first stage,
-# frozen, and train only the head (conf/table1_row/*.yaml). Every cell is tested from images
+# Every row starts from its extractor, trained once by the first stage on its own losses. The
+# DGECN row then trains end to end with the composite loss (lambda4 = 0 for RANSAC-EPnP); the
+# PVNet, SegDriven and GDR-Net rows keep their extractor frozen and train only the head
+# (conf/table1_row/*.yaml). Both for the same steps (conf/experiment_sizing/table1_<profile>_<data>.yaml). Every cell is tested from images
 # (instances from the segmentation). The SweepTableWriter writes table1.md/.csv/.tex into the
 # sweep directory (with the paper's numbers beside them on LM-O). The depth-free extractors
 # mark every hypothesis' depth as unknown, which DG-PnP reads as such.

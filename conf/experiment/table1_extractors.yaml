@@ -1,7 +1,7 @@
 # @package _global_
-# Table 1, first stage: train the PVNet, SegDriven and GDR-Net extractors once each (their own
-# losses; the RANSAC-EPnP head trains nothing, lambda4 = 0), into a path keyed by data, profile
-# and seed that experiment=table1's rows load:
+# Table 1, first stage: train the DGECN, PVNet, SegDriven and GDR-Net extractors once each (their
+# own losses; the RANSAC-EPnP head trains nothing, lambda4 = 0), into a path keyed by data,
+# profile, backbone and seed that experiment=table1's rows load:
 #   outputs/table1_extractors/<data>-<profile>-<backbone>-s<seed>/<extractor>/checkpoints/last.ckpt
 #   python train.py -m experiment=table1_extractors [profile=smoke] && python train.py -m experiment=table1 [profile=smoke]
 defaults:
@@ -17,4 +17,4 @@ hydra:
     subdir: ${hydra:runtime.choices.extractor}
   sweeper:
     params:
-      extractor: pvnet,segdriven,gdrnet
+      extractor: dgecn,pvnet,segdriven,gdrnet
