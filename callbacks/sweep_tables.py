@@ -5,7 +5,8 @@ run directories under the sweep directory), ``SweepTableWriter`` collects the jo
 the requested tables into the sweep directory. ``fig5``: ``fig5.csv`` (head, outlier ratio,
 sigma, ADD mean, ADD recall@0.1d, REP@5px, n) and ``fig5.png`` (ADD error against sigma, one
 line per head, one panel per outlier ratio: the paper's Fig. 5) plus ``fig5.md``; ``table1`` and
-``table4``: the paper's Tables 1 and 4 (``paper_tables.py``); ``sweep``: one row per job.
+``table4``: the paper's Tables 1 and 4 (``paper_tables.py``); ``sweep``: one row per job;
+``curves``: every job's learning curves, ``curves.csv`` / ``curves.png`` (``learning_curves.py``).
 
 Regenerate from an existing sweep: ``python -m callbacks.sweep_tables SWEEP_DIR [--table fig5]``.
 """
@@ -23,6 +24,7 @@ from typing import Any
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig
 
+from .learning_curves import write_curves
 from .paper_tables import table1_rows, table4_rows, write_table1, write_table4
 
 log = logging.getLogger(__name__)
@@ -195,7 +197,20 @@ def write_sweep(rows: Sequence[dict[str, Any]], out_dir: str | Path, name: str =
     return [csv_path, md_path]
 
 
-TABLES = {"fig5": (fig5_rows, write_fig5), "sweep": (sweep_rows, write_sweep), "table1": (table1_rows, write_table1), "table4": (table4_rows, write_table4)}
+def curve_runs(runs: Sequence[dict[str, Any]]) -> list[Path]:
+    """The jobs that logged TensorBoard events (a test-only job has no validation to plot)."""
+    return [Path(r["run_dir"]) for r in runs if any(Path(r["run_dir"]).rglob("events.out.tfevents.*"))]
+
+
+def write_sweep_curves(run_dirs: Sequence[Path], out_dir: str | Path) -> list[Path]:
+    """``curves.csv`` / ``curves.png``: every job's learning curves (``learning_curves.py``)."""
+    if not run_dirs:
+        raise ValueError(f"{out_dir}: no job logged TensorBoard events (logger=tensorboard) to draw curves from")
+    return write_curves(run_dirs, Path(out_dir) / "curves")
+
+
+TABLES = {"fig5": (fig5_rows, write_fig5), "sweep": (sweep_rows, write_sweep), "table1": (table1_rows, write_table1), "table4": (table4_rows, write_table4),
+          "curves": (curve_runs, write_sweep_curves)}
 
 
 def write_tables(sweep_dir: str | Path, tables: Sequence[str], name: str | None = None) -> list[Path]:

@@ -54,3 +54,20 @@ def test_a_directory_without_runs_or_events_is_named(tmp_path):
         find_runs([tmp_path / "empty"])
     with pytest.raises(FileNotFoundError, match="no TensorBoard event file"):
         read_scalars(tmp_path / "empty")
+
+
+def test_a_sweeps_curves_table_skips_test_only_jobs_and_names_a_sweep_without_events(tmp_path):
+    from callbacks.sweep_tables import write_tables
+
+    sweep = tmp_path / "sweep"
+    fake_run(sweep, "0", [3, 7], choices={"extractor": "dgecn", "pnp": "dgpnp"})
+    (sweep / "1").mkdir()  # a test-only job: metrics.json, no events
+    (sweep / "1" / "metrics.json").write_text(json.dumps({"choices": {"extractor": "pvnet", "pnp": "ransac_epnp"}, "per_condition": []}))
+    (sweep / "0" / "metrics.json").write_text(json.dumps({"choices": {"extractor": "dgecn", "pnp": "dgpnp"}, "per_condition": []}))
+    paths = write_tables(sweep, ["curves"])
+    assert [p.name for p in paths] == ["curves.csv", "curves.png"]
+    assert {r["run"] for r in csv.DictReader((sweep / "curves.csv").open())} == {"dgecn/dgpnp"}
+    (tmp_path / "bare" / "0").mkdir(parents=True)
+    (tmp_path / "bare" / "0" / "metrics.json").write_text("{}")
+    with pytest.raises(ValueError, match="no job logged TensorBoard events"):
+        write_tables(tmp_path / "bare", ["curves"])

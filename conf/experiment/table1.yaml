@@ -26,4 +26,4 @@ hydra:
       name: table1_jobs
     table1:
       _target_: callbacks.sweep_tables.SweepTableWriter
-      tables: [table1]
+      tables: [table1, curves]

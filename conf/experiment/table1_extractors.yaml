@@ -18,3 +18,7 @@ hydra:
   sweeper:
     params:
       extractor: dgecn,pvnet,segdriven,gdrnet
+  callbacks:
+    curves:             # each extractor's learning curves, curves.csv / .png in the sweep directory
+      _target_: callbacks.sweep_tables.SweepTableWriter
+      tables: [curves]

@@ -19,4 +19,4 @@ hydra:
       name: table4_jobs
     table4:
       _target_: callbacks.sweep_tables.SweepTableWriter
-      tables: [table4]
+      tables: [table4, curves]
