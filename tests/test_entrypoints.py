@@ -150,6 +150,32 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     assert row["n"] == 8 and ev["mean"]["n"] == ev["n_targets"] == 12
 
 
+@pytest.mark.parametrize(("data", "extractor", "pnp"), [("lmo", "dgecn", "dgpnp"), ("lmo", "pvnet", "ransac_epnp"), ("ycbv", "segdriven", "pointnet"),
+                                               ("ycbv", "gdrnet", "patch")])
+def test_every_extractor_trains_and_tests_through_the_lmo_and_ycbv_configs(tmp_path_factory, tmp_path, data, extractor, pnp):
+    """data=lmo / data=ycbv (their holdout validation on train_pbr scenes, their ADD-S sets, the
+    LM-O / YCB-V object names, profile=smoke's network) on a BOP folder of images: the tiny synth
+    set stands in for the real one. Training, validation and test run from images; the test
+    reports the configured objects by name, and the BOP results CSV is written."""
+    from .synth_fixture import tiny_synth_root
+
+    root = tiny_synth_root(tmp_path_factory)
+    names = {"lmo": {1: "ape", 5: "can"}, "ycbv": {1: "002_master_chef_can", 5: "006_mustard_bottle"}}[data]
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"data={data}", f"data.root={root}", "data.obj_ids=[1,5]", "data.symmetric=[5]", "data.val_holdout_scenes=1",
+                                          "data.train_splits=[train_pbr]", "profile=smoke", "model=dgecn", f"extractor={extractor}", f"pnp={pnp}",
+                                          "logger=csv", "trainer=cpu", f"paths.output_dir={tmp_path}", "callbacks.rich_progress_bar=null",
+                                          *(["pnp.in_channels=69"] if pnp == "patch" else []), "extractor.depth.drn=off"])
+    assert cfg.extractor.roi_size == 64 and cfg.trainer.limit_train_batches == 2  # profile=smoke sizes the network on every image data set
+    m = train(cfg)
+    (row,) = m["per_condition"]
+    assert set(row["per_object"]) == set(names.values()) and m["symmetric"] == [names[5]]
+    assert row["n"] > 0 and 0.0 <= row["add_recall_0.1d"] <= 100.0
+    assert "val/add_mean" in m["fit"]["last_val"] and "train/loss_kp" in m["fit"]["last_train"]
+    lines = (tmp_path / "results.csv").read_text().splitlines()
+    assert lines[0] == "scene_id,im_id,obj_id,score,R,t,time" and {int(line.split(",")[2]) for line in lines[1:]} <= {1, 5}
+
+
 def test_multirun_sweep_writes_one_metrics_file_per_job(tmp_path):
     p = run_cli(
         "train.py", "-m", "pnp=ransac_epnp,pointnet", "debug=fdr", *TINY, "data.test_sigmas=[0]",
