@@ -24,10 +24,8 @@ from pathlib import Path
 
 __all__ = ["read_scalars", "curve_rows", "run_label", "write_curves", "find_runs"]
 
-# what the three panels plot (the first of each tuple that a run logged)
-RECALL_TAGS = ("val/add_recall_0.1d",)
-ERROR_TAGS = ("val/add_mean",)
-TRAIN_LOSS_TAGS = ("train/loss",)
+# what the three panels plot
+RECALL_TAG, ERROR_TAG, TRAIN_LOSS_TAG = "val/add_recall_0.1d", "val/add_mean", "train/loss"
 
 
 def read_scalars(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
@@ -59,7 +57,7 @@ def curve_rows(scalars: dict[str, list[tuple[int, float]]], label: str) -> list[
     ``val/add_mean`` was logged): ``run``, ``step``, ``elapsed_s`` (None when not logged),
     every ``val/`` scalar at that step, and each ``train/loss*`` scalar's last value at or
     before it."""
-    anchor = "val/elapsed_s" if "val/elapsed_s" in scalars else next((t for t in ERROR_TAGS + RECALL_TAGS if t in scalars), None)
+    anchor = "val/elapsed_s" if "val/elapsed_s" in scalars else next((t for t in (ERROR_TAG, RECALL_TAG) if t in scalars), None)
     if anchor is None:
         return []
     val_tags = sorted(t for t in scalars if t.startswith("val/") and t != "val/elapsed_s")
@@ -122,7 +120,7 @@ def write_curves(runs: Sequence[str | Path], out: str | Path, labels: Sequence[s
         sc = read_scalars(run)
         r = curve_rows(sc, label)
         rows += r
-        series.append((label, r, next((sc[t] for t in TRAIN_LOSS_TAGS if t in sc), [])))
+        series.append((label, r, sc.get(TRAIN_LOSS_TAG, [])))
     if not rows:
         raise ValueError(f"no validation was logged in {[str(r) for r in runs]}")
     out = Path(out)
@@ -135,8 +133,8 @@ def write_curves(runs: Sequence[str | Path], out: str | Path, labels: Sequence[s
             w.writerow({k: ("" if r.get(k) is None else r.get(k)) for k in cols})
     fig, ax = plt.subplots(1, 3, figsize=(16, 4.2))
     for label, r, loss in series:
-        rec = [(x["elapsed_s"] / 60.0, x[t]) for x in r for t in RECALL_TAGS if x.get(t) is not None and x.get("elapsed_s") is not None]
-        err = [(x["step"], 1000.0 * x[t]) for x in r for t in ERROR_TAGS if x.get(t) is not None]
+        rec = [(x["elapsed_s"] / 60.0, x[RECALL_TAG]) for x in r if x.get(RECALL_TAG) is not None and x.get("elapsed_s") is not None]
+        err = [(x["step"], 1000.0 * x[ERROR_TAG]) for x in r if x.get(ERROR_TAG) is not None]
         if rec:
             ax[0].plot(*zip(*rec), marker="o", label=label)
         if err:

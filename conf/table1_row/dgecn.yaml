@@ -8,5 +8,5 @@ defaults:
   - override /extractor: dgecn
 model:
   init_from:
-    extractor: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${hydra:runtime.choices.extractor/backbone}-s${seed}/dgecn/checkpoints/last.ckpt
+    extractor: ${table1_extractors_dir}/dgecn/checkpoints/last.ckpt
   pose_from_step: 0

@@ -5,6 +5,6 @@ defaults:
   - override /extractor: gdrnet
 model:
   init_from:
-    extractor: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${hydra:runtime.choices.extractor/backbone}-s${seed}/gdrnet/checkpoints/last.ckpt
+    extractor: ${table1_extractors_dir}/gdrnet/checkpoints/last.ckpt
   freeze: [extractor]
   pose_from_step: 0       # the extractor is trained: the head learns from the first step

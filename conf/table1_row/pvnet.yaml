@@ -5,6 +5,6 @@ defaults:
   - override /extractor: pvnet
 model:
   init_from:
-    extractor: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${hydra:runtime.choices.extractor/backbone}-s${seed}/pvnet/checkpoints/last.ckpt
+    extractor: ${table1_extractors_dir}/pvnet/checkpoints/last.ckpt
   freeze: [extractor]
   pose_from_step: 0       # the extractor is trained: the head learns from the first step

@@ -5,6 +5,6 @@ defaults:
   - override /extractor: segdriven
 model:
   init_from:
-    extractor: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${hydra:runtime.choices.extractor/backbone}-s${seed}/segdriven/checkpoints/last.ckpt
+    extractor: ${table1_extractors_dir}/segdriven/checkpoints/last.ckpt
   freeze: [extractor]
   pose_from_step: 0       # the extractor is trained: the head learns from the first step
