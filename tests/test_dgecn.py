@@ -299,6 +299,31 @@ def test_perfect_keypoint_maps_give_the_gt_pose_through_the_whole_correspondence
     assert torch.allclose(est.R[ok], inst["R"][ok], atol=1e-3)
 
 
+def test_symmetric_keypoint_targets_do_not_depend_on_which_equivalent_pose_is_annotated(dm, batch):
+    """symmetry_aware: a brick flipped 180 degrees or a cone turned about its axis looks the
+    same, so its keypoint targets must be the same; asymmetric objects keep theirs."""
+    inst = batch["inst"]
+    n = inst["obj_id"].numel()
+    roi = {"K_out": roi_intrinsics(batch["K"][batch["inst_image"]], inst["roi_center"], inst["roi_scale"], 16)}
+    sym = torch.tensor([dm.objects[int(o)].sym_R.shape[0] > 1 for o in inst["obj_id"]])
+    assert sym.any() and (~sym).any()
+    R2, t2 = inst["R"].clone(), inst["t"].clone()
+    for i in torch.nonzero(sym)[:, 0].tolist():  # annotate an equivalent pose instead
+        obj = dm.objects[int(inst["obj_id"][i])]
+        j = obj.sym_R.shape[0] // 2
+        R2[i] = inst["R"][i] @ obj.sym_R[j].float()
+        t2[i] = inst["R"][i] @ obj.sym_t[j].float() + inst["t"][i]
+    flipped = {**batch, "inst": {**inst, "R": R2, "t": t2}}
+    aware = DGECNExtractor(dm.objects, **SMALL)
+    plain = DGECNExtractor(dm.objects, **{**SMALL, "symmetry_aware": False})
+    kp, kp_flipped = aware.gt_keypoint_cells(batch, roi), aware.gt_keypoint_cells(flipped, roi)
+    assert kp.shape == (n, 9, 2)
+    assert torch.allclose(kp, kp_flipped, atol=0.05)
+    assert torch.equal(aware.gt_keypoint_cells(batch, roi)[~sym], plain.gt_keypoint_cells(batch, roi)[~sym])
+    moved = (plain.gt_keypoint_cells(batch, roi) - plain.gt_keypoint_cells(flipped, roi))[sym, :-1].norm(dim=-1)
+    assert moved.amax() > 1.0  # without it the surface keypoints' targets move (the centre does not)
+
+
 def test_test_instances_from_a_bop_detections_file(root, dm, tmp_path):
     """Detections written from the GT visible boxes give the same RoIs, hence the same poses,
     as test_instances=gt; a detection of an object outside the dataset is dropped; a missing or

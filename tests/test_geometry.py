@@ -8,6 +8,7 @@ from dgecn.geometry import (
     allocentric_to_egocentric,
     axis_angle_to_matrix,
     backproject,
+    closest_symmetric_pose,
     crop_intrinsics,
     egocentric_to_allocentric,
     farthest_point_sampling,
@@ -232,3 +233,45 @@ def test_symmetry_transforms_discrete_and_continuous():
     # every transform keeps points of the axis through `offset` in place
     p = torch.tensor([0.0, 0.01, 0.3], dtype=torch.float64)
     assert torch.allclose(R @ p + t, p.expand_as(t), atol=1e-12)
+
+
+def _brick_symmetries() -> tuple[torch.Tensor, torch.Tensor]:
+    flips = torch.eye(4, dtype=torch.float64).repeat(3, 1, 1)
+    for i, axis in enumerate(torch.eye(3, dtype=torch.float64)):
+        flips[i, :3, :3] = 2 * torch.outer(axis, axis) - torch.eye(3, dtype=torch.float64)  # 180 deg about the axis
+        flips[i, :3, 3] = 0.01 * axis  # an offset, so that the translation part is exercised
+    return symmetry_transforms(flips)
+
+
+def test_closest_symmetric_pose_is_an_equivalent_pose_and_the_same_for_every_equivalent_input():
+    sym_R, sym_t = _brick_symmetries()  # the identity and three 180-degree flips: a group
+    sym_t = torch.zeros_like(sym_t)  # a group needs S_i s_j + s_i in the set: keep the rotations only
+    R = random_rotations(50)
+    t = torch.randn(50, 3, dtype=torch.float64) + torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)
+    S, s = sym_R.expand(50, -1, -1, -1), sym_t.expand(50, -1, -1)
+    R_c, t_c = closest_symmetric_pose(R, t, S, s)
+    # one of the equivalent poses ...
+    k = ((R[:, None] @ sym_R[None] - R_c[:, None]).abs().amax((-2, -1)) < 1e-9).float().argmax(1)
+    assert torch.allclose(R_c, R @ sym_R[k], atol=1e-12) and torch.allclose(t_c, t, atol=1e-12)
+    # ... the one closest to the camera frame ...
+    trace = (R[:, None] @ sym_R[None]).diagonal(dim1=-2, dim2=-1).sum(-1)
+    assert torch.allclose(R_c.diagonal(dim1=-2, dim2=-1).sum(-1), trace.amax(1))
+    # ... and the same whichever equivalent pose was annotated
+    for j in range(4):
+        R_j, t_j = closest_symmetric_pose(R @ sym_R[j], t, S, s)
+        assert torch.allclose(R_j, R_c, atol=1e-12) and torch.allclose(t_j, t_c, atol=1e-12)
+
+
+def test_closest_symmetric_pose_moves_the_translation_with_the_symmetry_and_keeps_asymmetric_poses():
+    sym_R, sym_t = _brick_symmetries()
+    R, t = random_rotations(20), torch.randn(20, 3, dtype=torch.float64)
+    R_c, t_c = closest_symmetric_pose(R, t, sym_R.expand(20, -1, -1, -1), sym_t.expand(20, -1, -1))
+    pts = torch.randn(30, 3, dtype=torch.float64)
+    # the canonical pose moves the symmetric copy of each point where the annotated pose moves the point
+    k = ((R[:, None] @ sym_R[None] - R_c[:, None]).abs().amax((-2, -1)) < 1e-9).float().argmax(1)
+    moved = transform(pts[None].expand(20, -1, -1), R_c, t_c)
+    expected = transform(pts[None] @ sym_R[k].transpose(-1, -2) + sym_t[k][:, None], R, t)
+    assert torch.allclose(moved, expected, atol=1e-12)
+    eye_R, eye_t = torch.eye(3, dtype=torch.float64)[None, None].expand(20, 1, 3, 3), torch.zeros(20, 1, 3, dtype=torch.float64)
+    R_a, t_a = closest_symmetric_pose(R, t, eye_R, eye_t)
+    assert torch.equal(R_a, R) and torch.equal(t_a, t)

@@ -36,3 +36,4 @@ seg_gamma: 2.0            # focal loss
 min_area: 4               # smallest instance, stride-4 cells
 pad_scale: ${oc.select:data.pad_scale,1.5}
 mask_threshold: 0.5
+symmetry_aware: true      # keypoint targets of symmetric objects from their canonical equivalent pose (closest to the camera frame)

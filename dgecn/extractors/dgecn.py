@@ -32,7 +32,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..geometry import backproject, crop_rois, project, roi_cell_to_image, roi_intrinsics, transform
+from ..geometry import backproject, closest_symmetric_pose, crop_rois, project, roi_cell_to_image, roi_intrinsics, transform
 from ..losses import confidence_loss, focal_loss, keypoint_loss, photometric_loss, smoothness_loss, supervised_depth_loss
 from ..nets import FPNDecoder, build_backbone
 from ..nets.depth import DepthNet
@@ -86,6 +86,10 @@ class DGECNExtractor(nn.Module):
         seg_gamma: focal loss exponent; min_area: smallest instance (stride-4 cells);
         pad_scale: RoI side = pad_scale x the predicted box's longer side.
         mask_threshold: a cell belongs to the object when its class probability exceeds this.
+        symmetry_aware: the keypoint targets of a symmetric object come from its canonical
+            equivalent pose (``closest_symmetric_pose``: the one closest to the camera frame),
+            not from the annotated one, so they are a function of the image; the PnP head then
+            estimates that equivalent pose, which ADD-S and the symmetric L_p accept.
     """
 
     #: each group's hypotheses share one 3D point (a keypoint); GDR-Net's do not
@@ -118,6 +122,7 @@ class DGECNExtractor(nn.Module):
         min_area: int = 4,
         pad_scale: float = 1.5,
         mask_threshold: float = 0.5,
+        symmetry_aware: bool = True,
     ) -> None:
         super().__init__()
         if roi_size != 4 * out_size:
@@ -143,6 +148,11 @@ class DGECNExtractor(nn.Module):
         lut[torch.tensor(ids)] = torch.arange(1, len(ids) + 1)
         self.register_buffer("class_of", lut, persistent=False)  # obj_id -> class (0 = background)
         self.register_buffer("keypoints", torch.stack([objects[i].keypoints[:num_groups].float() for i in ids]), persistent=False)
+        self.symmetry_aware = bool(symmetry_aware)
+        S = max(objects[i].sym_R.shape[0] for i in ids)
+        pad = lambda x, fill: torch.cat((x.float(), fill.expand(S - x.shape[0], *fill.shape[1:])), 0)  # noqa: E731 - identities: harmless
+        self.register_buffer("sym_R", torch.stack([pad(objects[i].sym_R, torch.eye(3)[None]) for i in ids]), persistent=False)  # (O, S, 3, 3)
+        self.register_buffer("sym_t", torch.stack([pad(objects[i].sym_t, torch.zeros(1, 3)) for i in ids]), persistent=False)  # (O, S, 3)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 
@@ -293,10 +303,20 @@ class DGECNExtractor(nn.Module):
         ignore = ~batch["has_seg"].view(-1, 1, 1).expand_as(target)
         return focal_loss(img["seg_logits"], target, self.seg_gamma, ignore)
 
-    def gt_keypoint_cells(self, batch: dict, roi: dict) -> torch.Tensor:
-        """``(n, G, 2)``: the GT instances' keypoints projected into their RoI grids (cells)."""
+    def target_pose(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """``R (n, 3, 3)``, ``t (n, 3)``: the pose the GT instances' targets are made from: the
+        annotated one, or with ``symmetry_aware`` its canonical equivalent."""
         inst = batch["inst"]
-        return project(transform(self.keypoints_of(inst["obj_id"]), inst["R"], inst["t"]), roi["K_out"])
+        if not self.symmetry_aware:
+            return inst["R"], inst["t"]
+        row = self.class_of[inst["obj_id"]] - 1
+        return closest_symmetric_pose(inst["R"], inst["t"], self.sym_R[row], self.sym_t[row])
+
+    def gt_keypoint_cells(self, batch: dict, roi: dict) -> torch.Tensor:
+        """``(n, G, 2)``: the GT instances' keypoints (of ``target_pose``) projected into their
+        RoI grids (cells)."""
+        R, t = self.target_pose(batch)
+        return project(transform(self.keypoints_of(batch["inst"]["obj_id"]), R, t), roi["K_out"])
 
     def gt_mask_cells(self, batch: dict, rois: dict) -> torch.Tensor:
         """``(n, R, R)`` bool: the cells of each GT RoI that see its object (visible mask),

@@ -18,10 +18,11 @@ from .rotations import (
 from .roi import crop_rois, roi_box, roi_cell_to_image, roi_intrinsics
 from .sampling import farthest_point_sampling
 from .site import site_decode, site_encode
-from .symmetry import symmetry_transforms
+from .symmetry import closest_symmetric_pose, symmetry_transforms
 
 __all__ = [
     "allocentric_to_egocentric",
+    "closest_symmetric_pose",
     "axis_angle_to_matrix",
     "backproject",
     "crop_intrinsics",
