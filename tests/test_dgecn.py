@@ -11,7 +11,7 @@ from datamodules.bop import BOPDataModule
 from datamodules.crops import crop_affine, crop_image
 from dgecn.extractors import DGECNExtractor
 from dgecn.geometry import crop_rois, roi_cell_to_image, roi_intrinsics
-from dgecn.losses import focal_loss, keypoint_loss, photometric_loss
+from dgecn.losses import focal_loss, keypoint_error_vs_centre, keypoint_loss, photometric_loss
 from dgecn.modules import DGECN, match_instances, pose_targets
 from dgecn.nets import KNNFeatureAggregation, drn_refine, instances_from_segmentation
 from dgecn.pnp import DGPnP, RansacEPnP
@@ -109,6 +109,19 @@ def test_keypoint_loss_is_the_mean_hypothesis_distance_over_the_mask():
     assert keypoint_loss(kp, torch.zeros(1, 2, 2), mask).item() == pytest.approx((5.0 + 0.0) / 2)
 
 
+def test_keypoint_error_vs_centre_is_0_when_exact_and_1_for_the_pose_blind_answer():
+    kp_gt = torch.tensor([[[3.0, 0.0], [0.0, 4.0], [1.0, 1.0]]])  # (1, G=3, 2), centre at (1, 1)
+    centre = torch.tensor([[1.0, 1.0]])
+    mask = torch.tensor([[[True, True], [False, True]]])
+    exact = kp_gt[:, :, None, None].expand(1, 3, 2, 2, 2)
+    blind = centre[:, None, None, None].expand(1, 3, 2, 2, 2)  # every keypoint at the centre
+    assert keypoint_error_vs_centre(exact, kp_gt, centre, mask).item() == pytest.approx(0.0)
+    assert keypoint_error_vs_centre(blind, kp_gt, centre, mask).item() == pytest.approx(1.0)
+    assert keypoint_error_vs_centre(exact + torch.tensor([0.3, -0.4]), kp_gt, centre, mask).item() == pytest.approx(
+        3 * 0.5 / (5 ** 0.5 + 10 ** 0.5 + 0.0))  # 0.5 off everywhere, over the baseline's distances
+    assert keypoint_error_vs_centre(blind, kp_gt, centre, torch.zeros(1, 2, 2, dtype=torch.bool)).item() == 0.0
+
+
 # -------------------------------------------------------------------- KFA
 def test_kfa_depends_on_the_3d_neighbourhood_only():
     torch.manual_seed(0)
@@ -151,7 +164,7 @@ def test_extractor_correspondences_contract_and_gradients(dm, batch):
     corr.x2d.sum().backward(retain_graph=True)
     assert ext.corr_head[-1].weight.grad.abs().sum() > 0 and ext.backbone.conv1.weight.grad.abs().sum() > 0
     terms = ext.losses(out, batch)
-    assert set(terms) == {"loss_depth", "loss_seg", "loss_kp", "loss_kp_dist"} and all(torch.isfinite(v) for v in terms.values())
+    assert set(terms) == {"loss_depth", "loss_seg", "loss_kp", "loss_kp_dist", "kp_vs_centre"} and all(torch.isfinite(v) for v in terms.values())
 
 
 def test_extractor_without_depth_and_bad_options(dm, batch):

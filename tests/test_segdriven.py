@@ -24,7 +24,7 @@ def test_segdriven_uses_its_keypoints_in_losses_and_correspondences(dm, batch):
     assert ext.depth_net is None and ext.kfa is None
     out = ext(batch)
     terms = ext.losses(out, batch)
-    assert set(terms) == {"loss_seg", "loss_kp", "loss_kp_dist"} and all(torch.isfinite(v) for v in terms.values())
+    assert set(terms) == {"loss_seg", "loss_kp", "loss_kp_dist", "kp_vs_centre"} and all(torch.isfinite(v) for v in terms.values())
     corr = ext.correspondences(out, batch)
     assert torch.allclose(corr.x3d[0, :, 0], bbox_keypoints(dm.objects[oid].points.float()))
     fps = SegDrivenExtractor(dm.objects, keypoints="fps", **SMALL)

@@ -33,7 +33,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..geometry import backproject, closest_symmetric_pose, crop_rois, project, roi_cell_to_image, roi_intrinsics, transform
-from ..losses import confidence_loss, focal_loss, keypoint_loss, photometric_loss, smoothness_loss, supervised_depth_loss
+from ..losses import confidence_loss, focal_loss, keypoint_error_vs_centre, keypoint_loss, photometric_loss, smoothness_loss, supervised_depth_loss
 from ..nets import FPNDecoder, build_backbone
 from ..nets.depth import DepthNet
 from ..nets.kfa import KNNFeatureAggregation
@@ -148,6 +148,7 @@ class DGECNExtractor(nn.Module):
         lut[torch.tensor(ids)] = torch.arange(1, len(ids) + 1)
         self.register_buffer("class_of", lut, persistent=False)  # obj_id -> class (0 = background)
         self.register_buffer("keypoints", torch.stack([objects[i].keypoints[:num_groups].float() for i in ids]), persistent=False)
+        self.register_buffer("centres", torch.stack([objects[i].keypoints[-1].float() for i in ids]), persistent=False)  # (O, 3): the last keypoint
         self.symmetry_aware = bool(symmetry_aware)
         S = max(objects[i].sym_R.shape[0] for i in ids)
         pad = lambda x, fill: torch.cat((x.float(), fill.expand(S - x.shape[0], *fill.shape[1:])), 0)  # noqa: E731 - identities: harmless
@@ -281,7 +282,9 @@ class DGECNExtractor(nn.Module):
     # ------------------------------------------------------------------ losses
     def losses(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
         """Unweighted terms ``loss_depth`` (with depth), ``loss_seg``, ``loss_kp`` (L_k + the
-        confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs."""
+        confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
+        diagnostic ``kp_vs_centre`` (``keypoint_error_vs_centre``: about 1 while the head only
+        knows where the object is, not how it is turned)."""
         img, roi, rois = outputs["image"], outputs["roi"], outputs["rois"]
         terms: dict[str, torch.Tensor] = {}
         if self.depth_net is not None:
@@ -292,6 +295,7 @@ class DGECNExtractor(nn.Module):
         mask = self.gt_mask_cells(batch, rois)
         dist = keypoint_loss(roi["kp_cells"], kp_gt, mask)
         terms["loss_kp_dist"] = dist.detach()
+        terms["kp_vs_centre"] = keypoint_error_vs_centre(roi["kp_cells"].detach(), kp_gt, self.gt_centre_cells(batch, roi), mask)
         terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
         return terms
 
@@ -317,6 +321,11 @@ class DGECNExtractor(nn.Module):
         RoI grids (cells)."""
         R, t = self.target_pose(batch)
         return project(transform(self.keypoints_of(batch["inst"]["obj_id"]), R, t), roi["K_out"])
+
+    def gt_centre_cells(self, batch: dict, roi: dict) -> torch.Tensor:
+        """``(n, 2)``: the GT instances' object centres (their last keypoint) in their RoI grids (cells)."""
+        inst = batch["inst"]
+        return project(transform(self.centres[self.class_of[inst["obj_id"]] - 1][:, None], inst["R"], inst["t"]), roi["K_out"])[:, 0]
 
     def gt_mask_cells(self, batch: dict, rois: dict) -> torch.Tensor:
         """``(n, R, R)`` bool: the cells of each GT RoI that see its object (visible mask),

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["keypoint_loss", "confidence_loss"]
+__all__ = ["keypoint_loss", "confidence_loss", "keypoint_error_vs_centre"]
 
 
 def keypoint_loss(kp_pred: torch.Tensor, kp_gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -28,3 +28,26 @@ def confidence_loss(conf: torch.Tensor, kp_pred: torch.Tensor, kp_gt: torch.Tens
     err = (kp_pred.detach() - kp_gt[:, :, None, None]).norm(dim=-1)
     m = mask[:, None].expand_as(err)
     return (conf - torch.exp(-err / scale))[m].abs().mean() if m.any() else (conf * 0).sum()
+
+
+def keypoint_error_vs_centre(kp_pred: torch.Tensor, kp_gt: torch.Tensor, centre_gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """A diagnostic, not a loss: L_k's distance relative to that of the pose-blind answer which
+    puts every keypoint at the projection of the object's centre.
+
+    About 1: the head has learned where the object is but not how it is turned; it falls
+    towards 0 as the keypoints become exact. (L_k alone cannot tell the two apart: it scales
+    with the object's size in the grid.)
+
+    Args:
+        kp_pred: ``(n, G, R, R, 2)``; kp_gt: ``(n, G, 2)``; centre_gt: ``(n, 2)``, same units;
+        mask: ``(n, R, R)`` the cells that predict.
+
+    Returns:
+        scalar: ``sum ||kp_ij - kp_i*|| / sum ||c* - kp_i*||`` over the same cells and keypoints.
+    """
+    err = (kp_pred - kp_gt[:, :, None, None]).norm(dim=-1)  # (n, G, R, R)
+    base = (centre_gt[:, None] - kp_gt).norm(dim=-1)[:, :, None, None].expand_as(err)
+    m = mask[:, None].expand_as(err)
+    if not m.any():
+        return (kp_pred * 0).sum()
+    return err[m].sum() / base[m].sum().clamp_min(1e-6)
