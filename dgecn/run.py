@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 from pathlib import Path
 from typing import Any
 
@@ -306,6 +307,9 @@ def summary_line(metrics: dict) -> str:
                  if k in row]
         if row.get("add_mean") is not None and row["add_mean"] == row["add_mean"]:
             parts.append(f"mean ADD {1000 * row['add_mean']:.1f} mm")
+        if row.get("re_median") is not None and row["re_median"] == row["re_median"]:  # display only: degrees and mm
+            parts.append(f"median errors: rotation {math.degrees(row['re_median']):.1f} deg, translation {1000 * row['te_median']:.1f} mm "
+                         f"(depth {1000 * row['tz_median']:.1f} mm)")
         lines.append(f"test {cond}: " + ", ".join(parts) + f" (n={row.get('n')})")
     return "\n".join(lines)
 

@@ -58,7 +58,7 @@ def test_evaluate_bop_cli_writes_metrics_and_table(tmp_path, capsys):
     assert main(["--root", str(tmp_path), "--results", str(tmp_path / "res.csv"), "--dataset", "lmo", "--out", str(tmp_path / "ev")]) == 0
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert set(metrics) == {"per_object", "mean", "warnings"}
-    assert set(metrics["mean"]) == {"ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n", "ar_mssd", "ar_mspd", "ar"}
+    assert set(metrics["mean"]) == {"ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n", "ar_mssd", "ar_mspd", "ar", "re_median", "te_median", "tz_median"}
     table = (tmp_path / "ev" / "table.md").read_text()
     assert table.splitlines()[0] == "| Metric | ape | eggbox (s) | Mean |"
     assert "| ADD(-S) 0.1d | 50.0 | 50.0 | 50.0 |" in table

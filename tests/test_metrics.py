@@ -9,7 +9,7 @@ import torch.multiprocessing as mp
 from scipy.spatial import cKDTree
 
 from dgecn.geometry import axis_angle_to_matrix, symmetry_transforms
-from dgecn.metrics import PointIndex, PoseMetrics, add, adi, auc_thresholds, auc_vocap, proj, proj_sym, summarize_pose_errors
+from dgecn.metrics import PointIndex, PoseMetrics, add, adi, auc_thresholds, auc_vocap, proj, proj_sym, rotation_error, summarize_pose_errors
 from dgecn.objects import ObjectModel
 
 from .conftest import random_rotations
@@ -167,6 +167,35 @@ def test_pose_metrics_perfect_symmetric_and_missing(K64):
     assert out["mean"]["n"] == 4
     with pytest.raises(KeyError, match="object id 7"):
         m.update(torch.tensor([7]), eye[:1], t[:1], eye[:1], t[:1], K64[None])
+
+
+def test_rotation_error_is_the_angle_and_the_smallest_over_symmetries():
+    axis = torch.nn.functional.normalize(torch.randn(20, 3, dtype=torch.float64), dim=-1)
+    angle = torch.rand(20, dtype=torch.float64) * math.pi
+    R_gt = random_rotations(20)
+    R_pred = axis_angle_to_matrix(axis * angle[:, None]) @ R_gt
+    assert torch.allclose(rotation_error(R_pred, R_gt), angle, atol=1e-6)
+    flip = torch.eye(4, dtype=torch.float64)
+    flip[:3, :3] = axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.pi], dtype=torch.float64))
+    sym_R, _ = symmetry_transforms(flip[None])  # identity + 180 deg about z
+    R_sym = R_gt @ sym_R[1]  # the equivalent pose: no error for the symmetric object ...
+    assert torch.allclose(rotation_error(R_sym, R_gt, sym_R), torch.zeros(20, dtype=torch.float64), atol=1e-6)
+    assert torch.allclose(rotation_error(R_sym, R_gt), torch.full((20,), math.pi, dtype=torch.float64), atol=1e-6)  # ... 180 deg without
+
+
+def test_pose_metrics_median_rotation_and_translation_errors(K64):
+    m = PoseMetrics(make_objects())
+    R_gt = torch.eye(3, dtype=torch.float64).expand(4, 3, 3)
+    t_gt = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(4, 3)
+    R_pred = torch.stack([axis_angle_to_matrix(torch.tensor([a, 0.0, 0.0], dtype=torch.float64)) for a in (0.1, 0.3, 0.2, 0.0)])
+    t_pred = t_gt + torch.tensor([[0.0, 0.0, 0.01], [0.03, 0.04, 0.0], [0.0, 0.0, -0.02], [0.0, 0.0, 0.0]], dtype=torch.float64)
+    valid = torch.tensor([True, True, True, False])  # the missing one is left out of the medians
+    m.update(torch.tensor([1, 1, 1, 2]), R_pred, t_pred, R_gt, t_gt, K64.expand(4, 3, 3), valid)
+    out = m.compute()
+    row = out["per_object"]["1"]
+    assert row["re_median"] == pytest.approx(0.2) and row["te_median"] == pytest.approx(0.02) and row["tz_median"] == pytest.approx(0.01)
+    assert math.isnan(out["per_object"]["2"]["re_median"])  # no estimate of object 2
+    assert out["mean"]["te_median"] == pytest.approx(0.02)  # pooled over the instances with an estimate
 
 
 def _ddp_worker(rank: int, world: int, init_file: str, out_file: str) -> None:

@@ -23,6 +23,9 @@ __all__ = [
     "auc_thresholds",
     "summarize_pose_errors",
     "RECALL_KEYS",
+    "rotation_error",
+    "add_median_errors",
+    "MEDIAN_KEYS",
 ]
 
 
@@ -152,6 +155,22 @@ def proj_sym(
     return min_over_symmetries(R_pred, t_pred, R_gt, t_gt, points, sym_R, sym_t, K=K, reduce="mean", max_elements=max_elements)
 
 
+def rotation_error(R_pred: torch.Tensor, R_gt: torch.Tensor, sym_R: torch.Tensor | None = None) -> torch.Tensor:
+    """BOP's rotation error ``arccos((tr(R_pred^T R_gt) - 1) / 2)``, for a symmetric object the
+    smallest over its symmetries (to ``R_gt S`` for each ``S``; for a sampled continuous
+    symmetry this leaves the tilt of the axis).
+
+    Args:
+        R_pred, R_gt: ``(B, 3, 3)``; sym_R: ``(S, 3, 3)`` (identity included) or ``None``.
+
+    Returns:
+        ``(B,)`` radians in ``[0, pi]``.
+    """
+    R_ref = R_gt[:, None] if sym_R is None else R_gt[:, None] @ sym_R[None]  # (B, S, 3, 3)
+    cos = ((R_pred[:, None] * R_ref).sum((-2, -1)) - 1.0) / 2.0  # tr(R_pred^T R_ref) = sum of the elementwise product
+    return torch.arccos(cos.clamp(-1.0, 1.0)).amin(-1)
+
+
 def min_over_symmetries(
     R_pred: torch.Tensor,
     t_pred: torch.Tensor,
@@ -239,6 +258,9 @@ def auc_thresholds(errors: torch.Tensor, thresholds: Sequence[float] | torch.Ten
     return float((e[None, :] < th[:, None]).double().mean())
 
 
+#: ``add_median_errors``' keys: rotation error (radians), translation error and its depth part (metres)
+MEDIAN_KEYS = ("re_median", "te_median", "tz_median")
+
 RECALL_KEYS = ("ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n")
 
 
@@ -287,3 +309,20 @@ def summarize_pose_errors(
             vals = [v[k] for v in per_object.values()]
             mean[k] = int(sum(vals)) if k == "n" else sum(vals) / len(vals)
     return {"per_object": per_object, "mean": mean}
+
+
+def add_median_errors(summary: dict, obj_ids: torch.Tensor, errors: Mapping[str, torch.Tensor]) -> None:
+    """Add the median of each error in ``errors`` (``MEDIAN_KEYS`` -> ``(N,)``, ``inf`` or NaN =
+    no estimate) to ``summary``'s objects and, pooled over all instances, to its ``mean``
+    (NaN where no estimate exists). The medians are over the instances with an estimate;
+    ``n_invalid`` counts the others. They tell what a recall cannot: whether the rotation or
+    the translation (and its depth) is what is off."""
+    ids = obj_ids.detach().long().cpu()
+    for key, e in errors.items():
+        e = e.detach().double().cpu()
+        ok = torch.isfinite(e)
+        for oid, row in summary["per_object"].items():
+            m = ok & (ids == int(oid))
+            row[key] = float(e[m].median()) if m.any() else float("nan")
+        if summary["mean"]:
+            summary["mean"][key] = float(e[ok].median()) if ok.any() else float("nan")

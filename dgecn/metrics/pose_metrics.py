@@ -10,13 +10,14 @@ from torchmetrics.utilities import dim_zero_cat
 
 from ..objects import ObjectModel
 from .bop19 import mspd, mspd_thresholds, mssd, mssd_thresholds, recall_at
-from .functional import PointIndex, add, adi, proj, proj_sym, summarize_pose_errors
+from .functional import PointIndex, add, add_median_errors, adi, proj, proj_sym, rotation_error, summarize_pose_errors
 
 __all__ = ["PoseMetrics"]
 
 
 class PoseMetrics(Metric):
-    """Accumulates ADD, ADD-S, ADD(-S), REP, MSSD and MSPD per GT instance, with the object id.
+    """Accumulates ADD, ADD-S, ADD(-S), REP, MSSD, MSPD and the rotation / translation errors
+    per GT instance, with the object id.
 
     ``update`` takes one row per ground-truth instance; a GT instance with no prediction is
     passed with ``valid=False`` and counts as a failure (infinite errors). States are
@@ -27,7 +28,10 @@ class PoseMetrics(Metric):
     mean over objects) plus ``"add_mean"``: the mean plain ADD in metres over valid estimates,
     and ``"n_invalid"``. With ``bop19=True`` (the default) the BOP 2019 average recalls are
     added in percent (``bop19.py``): ``ar_mssd``, ``ar_mspd`` and their mean ``ar`` per object;
-    in ``mean`` they pool the instances of all objects, as BOP scores a dataset. Each row is its
+    in ``mean`` they pool the instances of all objects, as BOP scores a dataset. The medians of
+    the rotation error (``re_median``, radians, over the object's symmetries), the translation
+    error (``te_median``, metres) and its depth part (``tz_median``) over the instances with an
+    estimate are added likewise (``add_median_errors``; pooled in ``mean``). Each row is its
     own match here (one estimate per GT instance); ``evaluate_bop`` does BOP's greedy matching.
 
     Args:
@@ -38,6 +42,8 @@ class PoseMetrics(Metric):
     """
 
     full_state_update = False
+    #: the per-instance states (``errors()``' keys)
+    STATES = ("obj_id", "err_add", "err_adi", "err_ad", "err_rep", "err_mssd", "err_mspd", "err_re", "err_te", "err_tz")
 
     def __init__(
         self, objects: Mapping[int, ObjectModel], auc_max_threshold: float = 0.1, image_width: float = 640.0, bop19: bool = True, **kwargs
@@ -49,7 +55,7 @@ class PoseMetrics(Metric):
         self.auc_max_threshold = auc_max_threshold
         self._indices: dict[int, PointIndex] = {}
         self.image_width, self.bop19 = float(image_width), bop19
-        for name in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep", "err_mssd", "err_mspd"):
+        for name in self.STATES:
             self.add_state(name, default=[], dist_reduce_fx="cat")
 
     def update(
@@ -67,7 +73,7 @@ class PoseMetrics(Metric):
         if valid is None:
             valid = torch.ones(B, dtype=torch.bool, device=obj_id.device)
         e_add = torch.full((B,), float("inf"), dtype=torch.float64, device=obj_id.device)
-        e_adi, e_ad, e_rep, e_mssd, e_mspd = (e_add.clone() for _ in range(5))
+        e_adi, e_ad, e_rep, e_mssd, e_mspd, e_re, e_te, e_tz = (e_add.clone() for _ in range(8))
         for oid in obj_id.unique().tolist():
             if oid not in self.objects:
                 raise KeyError(f"PoseMetrics: object id {oid} is not among the known objects {sorted(self.objects)}")
@@ -80,6 +86,9 @@ class PoseMetrics(Metric):
             e_add[m] = add(*args, pts)
             e_adi[m] = adi(*args, pts, index=self.point_index(oid) if pts.device.type == "cpu" else None)
             e_ad[m] = e_adi[m] if o.symmetric else e_add[m]
+            e_re[m] = rotation_error(args[0], args[2], o.sym_R.to(pts) if o.symmetric else None)
+            e_te[m] = (args[1] - args[3]).norm(dim=-1)
+            e_tz[m] = (args[1][:, 2] - args[3][:, 2]).abs()
             if o.symmetric:
                 e_rep[m] = proj_sym(*args, K[m].double(), pts, o.sym_R.to(pts), o.sym_t.to(pts))
             else:
@@ -95,6 +104,9 @@ class PoseMetrics(Metric):
         self.err_rep.append(e_rep)
         self.err_mssd.append(e_mssd)
         self.err_mspd.append(e_mspd)
+        self.err_re.append(e_re)
+        self.err_te.append(e_te)
+        self.err_tz.append(e_tz)
 
     def point_index(self, obj_id: int) -> PointIndex:
         """The KD-tree of an object's model points (built on first use, then reused)."""
@@ -105,7 +117,7 @@ class PoseMetrics(Metric):
     def errors(self) -> dict[str, torch.Tensor]:
         """The accumulated per-instance errors, concatenated (synced under DDP in ``compute``)."""
         out = {}
-        for k in ("obj_id", "err_add", "err_adi", "err_ad", "err_rep", "err_mssd", "err_mspd"):
+        for k in self.STATES:
             state = getattr(self, k)  # a list before sync, one tensor after it
             if isinstance(state, list):
                 state = dim_zero_cat(state) if state else torch.empty(0, dtype=torch.long if k == "obj_id" else torch.float64)
@@ -128,6 +140,8 @@ class PoseMetrics(Metric):
         )
         if self.bop19:
             add_average_recalls(out, e["obj_id"], e["err_mssd"], e["err_mspd"], self.objects, self.image_width)
+        if all(k in e for k in ("err_re", "err_te", "err_tz")):
+            add_median_errors(out, e["obj_id"], {"re_median": e["err_re"], "te_median": e["err_te"], "tz_median": e["err_tz"]})
         finite = torch.isfinite(e["err_add"])
         out["add_mean"] = float(e["err_add"][finite].mean()) if finite.any() else float("nan")
         out["n_invalid"] = int((~finite).sum())
