@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 from collections import defaultdict
@@ -32,7 +33,7 @@ import numpy as np
 import torch
 
 from dgecn.geometry import symmetry_transforms
-from dgecn.metrics import RECALL_KEYS, PoseMetrics, add, adi
+from dgecn.metrics import MEDIAN_KEYS, RECALL_KEYS, PoseMetrics, add, adi
 from dgecn.metrics.bop19 import match_counts, mspd, mspd_thresholds, mssd, mssd_thresholds
 from dgecn.metrics.vsd import VSD_TAUS, VSD_THETAS, vsd
 from dgecn.objects import ObjectModel
@@ -375,8 +376,13 @@ _ROW_NAMES = {
     "ar_mspd": "AR_MSPD (BOP19)",
     "ar_vsd": "AR_VSD (BOP19)",
     "ar": "AR (BOP19)",
+    "re_median": "median rotation error (deg)",
+    "te_median": "median translation error (mm)",
+    "tz_median": "median depth error (mm)",
     "n": "instances",
 }
+#: display units of the median errors (radians / metres inside): degrees and millimetres
+_ROW_SCALE = {"re_median": 180.0 / math.pi, "te_median": 1000.0, "tz_median": 1000.0}
 
 
 def format_table(summary: dict) -> str:
@@ -386,9 +392,10 @@ def format_table(summary: dict) -> str:
     names = summary.get("names", {})
     header = ["Metric"] + [names.get(o, o) + (" (s)" if o in sym else "") for o in oids] + ["Mean"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    keys = [k for k in RECALL_KEYS if k != "n"] + [k for k in ("ar_mssd", "ar_mspd", "ar_vsd", "ar") if k in summary["mean"]] + ["n"]
+    keys = [k for k in RECALL_KEYS if k != "n"] + [k for k in ("ar_mssd", "ar_mspd", "ar_vsd", "ar", *MEDIAN_KEYS) if k in summary["mean"]] + ["n"]
     for key in keys:
-        vals = [summary["per_object"][o].get(key, float("nan")) for o in oids] + [summary["mean"].get(key, float("nan"))]
+        scale = _ROW_SCALE.get(key, 1.0)
+        vals = [scale * summary["per_object"][o].get(key, float("nan")) for o in oids] + [scale * summary["mean"].get(key, float("nan"))]
         cells = [str(int(v)) if key == "n" else f"{v:.1f}" for v in vals]
         lines.append("| " + " | ".join([_ROW_NAMES[key]] + cells) + " |")
     return "\n".join(lines) + "\n"

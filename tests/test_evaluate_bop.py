@@ -62,6 +62,10 @@ def test_evaluate_bop_cli_writes_metrics_and_table(tmp_path, capsys):
     table = (tmp_path / "ev" / "table.md").read_text()
     assert table.splitlines()[0] == "| Metric | ape | eggbox (s) | Mean |"
     assert "| ADD(-S) 0.1d | 50.0 | 50.0 | 50.0 |" in table
+    # object 1: one exact estimate, one 5 cm off -> median 2.5 cm; the eggbox's turn about its
+    # axis is no rotation error (up to the sampling of its continuous symmetry)
+    assert metrics["per_object"]["1"]["te_median"] == pytest.approx(0.025) and metrics["per_object"]["10"]["re_median"] == pytest.approx(0.0, abs=0.01)
+    assert "| median translation error (mm) | 25.0 |" in table and "| median rotation error (deg) | 0.0 |" in table
     assert "eggbox (s)" in capsys.readouterr().out
 
 

@@ -314,7 +314,8 @@ def summarize_pose_errors(
 def add_median_errors(summary: dict, obj_ids: torch.Tensor, errors: Mapping[str, torch.Tensor]) -> None:
     """Add the median of each error in ``errors`` (``MEDIAN_KEYS`` -> ``(N,)``, ``inf`` or NaN =
     no estimate) to ``summary``'s objects and, pooled over all instances, to its ``mean``
-    (NaN where no estimate exists). The medians are over the instances with an estimate;
+    (NaN where no estimate exists). The medians (the mean of the two middle values for an even
+    count) are over the instances with an estimate;
     ``n_invalid`` counts the others. They tell what a recall cannot: whether the rotation or
     the translation (and its depth) is what is off."""
     ids = obj_ids.detach().long().cpu()
@@ -323,6 +324,6 @@ def add_median_errors(summary: dict, obj_ids: torch.Tensor, errors: Mapping[str,
         ok = torch.isfinite(e)
         for oid, row in summary["per_object"].items():
             m = ok & (ids == int(oid))
-            row[key] = float(e[m].median()) if m.any() else float("nan")
+            row[key] = float(e[m].quantile(0.5)) if m.any() else float("nan")
         if summary["mean"]:
-            summary["mean"][key] = float(e[ok].median()) if ok.any() else float("nan")
+            summary["mean"][key] = float(e[ok].quantile(0.5)) if ok.any() else float("nan")
