@@ -327,8 +327,8 @@ def test_symmetric_keypoint_targets_do_not_depend_on_which_equivalent_pose_is_an
         R2[i] = inst["R"][i] @ obj.sym_R[j].float()
         t2[i] = inst["R"][i] @ obj.sym_t[j].float() + inst["t"][i]
     flipped = {**batch, "inst": {**inst, "R": R2, "t": t2}}
-    aware = DGECNExtractor(dm.objects, **SMALL)
-    plain = DGECNExtractor(dm.objects, **{**SMALL, "symmetry_aware": False})
+    aware = DGECNExtractor(dm.objects, **{**SMALL, "symmetry_aware": True})
+    plain = DGECNExtractor(dm.objects, **SMALL)  # the default: the annotated pose
     kp, kp_flipped = aware.gt_keypoint_cells(batch, roi), aware.gt_keypoint_cells(flipped, roi)
     assert kp.shape == (n, 9, 2)
     assert torch.allclose(kp, kp_flipped, atol=0.05)

@@ -36,4 +36,6 @@ seg_gamma: 2.0            # focal loss
 min_area: 4               # smallest instance, stride-4 cells
 pad_scale: ${oc.select:data.pad_scale,1.5}
 mask_threshold: 0.5
-symmetry_aware: true      # keypoint targets of symmetric objects from their canonical equivalent pose (closest to the camera frame)
+symmetry_aware: false     # true: keypoint targets of symmetric objects from their canonical equivalent pose (closest to the
+                          # camera frame). Off by default: on synth it lowered ADD(-S)@0.1d in both runs measured (default 9.2 -> 6.0 %,
+                          # profile=cpu_long 16.7 -> 4.2 %; the brick's depth), while AR rose 8.2 -> 9.0 % and REP@5px 0.8 -> 6.1 % (README)

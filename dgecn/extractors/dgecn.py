@@ -122,7 +122,7 @@ class DGECNExtractor(nn.Module):
         min_area: int = 4,
         pad_scale: float = 1.5,
         mask_threshold: float = 0.5,
-        symmetry_aware: bool = True,
+        symmetry_aware: bool = False,
     ) -> None:
         super().__init__()
         if roi_size != 4 * out_size:
