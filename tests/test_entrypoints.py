@@ -234,11 +234,17 @@ def test_ddp_test_metrics_of_dgecn_equal_a_single_process_run(tmp_path_factory, 
     (a,), (b,) = read_metrics(tmp_path / "one")["per_condition"], read_metrics(tmp_path / "two")["per_condition"]
     assert a["n"] == b["n"] > 0 and a["n_invalid"] == 0 and a["add_mean"] > 0  # finite poses for every instance
     assert b["split"] == a["split"] == "train_pbr"
+    # a median is one instance's error, so it carries that pose's floating-point differences
+    # (the processes' float paths differ at ~1e-5 m): an absolute tolerance, 0.1 mm / 1e-4 rad
+    medians = {"re_median", "te_median", "tz_median"}
     scalars = [k for k in a if k not in ("per_object", "split")]
-    assert {k: b[k] for k in scalars} == pytest.approx({k: a[k] for k in scalars}, rel=1e-5)
+    assert {k: b[k] for k in scalars if k not in medians} == pytest.approx({k: a[k] for k in scalars if k not in medians}, rel=1e-5)
+    assert {k: b[k] for k in medians} == pytest.approx({k: a[k] for k in medians}, abs=1e-4)
     assert b["per_object"].keys() == a["per_object"].keys()
     for obj, row in a["per_object"].items():
-        assert b["per_object"][obj] == pytest.approx(row, rel=1e-5), obj
+        assert {k: v for k, v in b["per_object"][obj].items() if k not in medians} == pytest.approx(
+            {k: v for k, v in row.items() if k not in medians}, rel=1e-5), obj
+        assert {k: b["per_object"][obj][k] for k in medians} == pytest.approx({k: row[k] for k in medians}, abs=1e-4, nan_ok=True), obj
 
 
 def test_bad_data_option_names_the_field(tmp_path):
