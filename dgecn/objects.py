@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import torch
@@ -44,6 +45,19 @@ class ObjectModel:
         return self.name or str(self.obj_id)
 
 
+def stack_symmetries(objects: Mapping[int, ObjectModel], ids: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
+    """``sym_R (O, S, 3, 3)`` and ``sym_t (O, S, 3)`` metres of the objects ``ids``, in that order,
+    float32, padded to the largest ``S`` by repeating the identity (which changes neither a
+    minimum over the symmetries nor the closest symmetric pose)."""
+    S = max(objects[i].sym_R.shape[0] for i in ids)
+
+    def pad(x: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
+        return torch.cat((x.float(), fill.expand((S - x.shape[0],) + fill.shape[1:])), 0)
+
+    return (torch.stack([pad(objects[i].sym_R, torch.eye(3)[None]) for i in ids]),
+            torch.stack([pad(objects[i].sym_t, torch.zeros(1, 3)) for i in ids]))
+
+
 class ObjectTable(torch.nn.Module):
     """Per-object tensors stacked for batched lookup by ``obj_id`` (moves with the module).
 
@@ -63,19 +77,15 @@ class ObjectTable(torch.nn.Module):
             p = objects[i].points
             step = p.shape[0] / P
             pts.append(p[(torch.arange(P) * step).long()].float())
-        S = max(objects[i].sym_R.shape[0] for i in ids)
-
-        def pad(x: torch.Tensor, fill: torch.Tensor) -> torch.Tensor:
-            return torch.cat((x, fill.expand((S - x.shape[0],) + fill.shape[1:])), 0)
-
+        sym_R, sym_t = stack_symmetries(objects, ids)
         self.register_buffer("points", torch.stack(pts))
-        self.register_buffer("sym_R", torch.stack([pad(objects[i].sym_R.float(), torch.eye(3)[None]) for i in ids]))
-        self.register_buffer("sym_t", torch.stack([pad(objects[i].sym_t.float(), torch.zeros(1, 3)) for i in ids]))
+        self.register_buffer("sym_R", sym_R)
+        self.register_buffer("sym_t", sym_t)
         self.register_buffer("diameter", torch.tensor([objects[i].diameter for i in ids], dtype=torch.float32))
         lut = torch.full((max(ids) + 1,), -1, dtype=torch.long)
         lut[torch.tensor(ids)] = torch.arange(len(ids))
         self.register_buffer("lut", lut)
-        self.has_symmetries = S > 1
+        self.has_symmetries = sym_R.shape[1] > 1
 
     def index(self, obj_id: torch.Tensor) -> torch.Tensor:
         """Row of each ``obj_id (N,)``; raises ``KeyError`` for unknown ids."""

@@ -38,7 +38,7 @@ from ..nets import FPNDecoder, build_backbone
 from ..nets.depth import DepthNet
 from ..nets.kfa import KNNFeatureAggregation
 from ..nets.segmentation import SegmentationHead, instances_from_segmentation
-from ..objects import ObjectModel
+from ..objects import ObjectModel, stack_symmetries
 from .base import Correspondences
 
 __all__ = ["DGECNExtractor", "IMAGENET_MEAN", "IMAGENET_STD"]
@@ -150,10 +150,9 @@ class DGECNExtractor(nn.Module):
         self.register_buffer("keypoints", torch.stack([objects[i].keypoints[:num_groups].float() for i in ids]), persistent=False)
         self.register_buffer("centres", torch.stack([objects[i].keypoints[-1].float() for i in ids]), persistent=False)  # (O, 3): the last keypoint
         self.symmetry_aware = bool(symmetry_aware)
-        S = max(objects[i].sym_R.shape[0] for i in ids)
-        pad = lambda x, fill: torch.cat((x.float(), fill.expand(S - x.shape[0], *fill.shape[1:])), 0)  # noqa: E731 - identities: harmless
-        self.register_buffer("sym_R", torch.stack([pad(objects[i].sym_R, torch.eye(3)[None]) for i in ids]), persistent=False)  # (O, S, 3, 3)
-        self.register_buffer("sym_t", torch.stack([pad(objects[i].sym_t, torch.zeros(1, 3)) for i in ids]), persistent=False)  # (O, S, 3)
+        sym_R, sym_t = stack_symmetries(objects, ids)
+        self.register_buffer("sym_R", sym_R, persistent=False)  # (O, S, 3, 3)
+        self.register_buffer("sym_t", sym_t, persistent=False)  # (O, S, 3)
         self.register_buffer("mean", torch.tensor(IMAGENET_MEAN).view(1, 3, 1, 1), persistent=False)
         self.register_buffer("std", torch.tensor(IMAGENET_STD).view(1, 3, 1, 1), persistent=False)
 

@@ -59,8 +59,8 @@ def closest_symmetric_pose(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The canonical one of a symmetric object's equivalent poses: of ``(R S_k, R s_k + t)``
     (each renders the same image), the one whose rotation is closest to ``R_ref`` in the
-    Frobenius norm, i.e. the largest ``trace(R_ref^T R S_k)`` (Pitteri et al. 2019; GDR-Net
-    picks its symmetric targets likewise).
+    Frobenius norm, i.e. the largest ``trace(R_ref^T R S_k)`` (a canonical pose in the sense of
+    Pitteri et al. 2019, "On object symmetries and 6D pose estimation from images").
 
     Training targets made from the canonical pose (keypoints, coordinates) are a function of
     the image, whereas the raw GT pose of a symmetric object is one of several that look alike,
