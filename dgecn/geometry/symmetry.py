@@ -54,34 +54,26 @@ def symmetry_transforms(
     return R, t
 
 
-def closest_symmetric_pose(
-    R: torch.Tensor, t: torch.Tensor, sym_R: torch.Tensor, sym_t: torch.Tensor, R_ref: torch.Tensor | None = None
-) -> tuple[torch.Tensor, torch.Tensor]:
+def closest_symmetric_pose(R: torch.Tensor, t: torch.Tensor, sym_R: torch.Tensor, sym_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The canonical one of a symmetric object's equivalent poses: of ``(R S_k, R s_k + t)``
-    (each renders the same image), the one whose rotation is closest to ``R_ref`` in the
-    Frobenius norm, i.e. the largest ``trace(R_ref^T R S_k)`` (a canonical pose in the sense of
+    (each renders the same image), the one whose rotation is closest to the camera frame (the
+    identity) in the Frobenius norm, i.e. the largest ``trace(R S_k)`` (a canonical pose in the sense of
     Pitteri et al. 2019, "On object symmetries and 6D pose estimation from images").
 
     Training targets made from the canonical pose (keypoints, coordinates) are a function of
     the image, whereas the raw GT pose of a symmetric object is one of several that look alike,
-    which a regressor can only average. The default ``R_ref`` (the identity: the camera frame)
-    makes the choice depend on the view alone.
+    which a regressor can only average; this choice depends on the view alone.
 
     Args:
         R: ``(..., 3, 3)``, t: ``(..., 3)`` metres: the model-to-camera pose.
         sym_R: ``(..., S, 3, 3)``, sym_t: ``(..., S, 3)`` metres: the object's symmetries
             ``x -> S_k x + s_k`` (identity included; padding with identities is harmless).
-        R_ref: ``(..., 3, 3)`` or ``None`` (identity).
 
     Returns:
         ``R' (..., 3, 3)``, ``t' (..., 3)``: an equivalent pose (ADD-S to the input is 0).
     """
     RS = R[..., None, :, :] @ sym_R  # (..., S, 3, 3)
-    if R_ref is None:
-        score = RS.diagonal(dim1=-2, dim2=-1).sum(-1)  # trace
-    else:
-        score = (RS * R_ref[..., None, :, :]).sum((-2, -1))  # trace(R_ref^T R S_k)
-    k = score.argmax(-1)  # (...,)
+    k = RS.diagonal(dim1=-2, dim2=-1).sum(-1).argmax(-1)  # (...,): the largest trace
     R_out = torch.gather(RS, -3, k[..., None, None, None].expand(*k.shape, 1, 3, 3))[..., 0, :, :]
     s_k = torch.gather(sym_t, -2, k[..., None, None].expand(*k.shape, 1, 3))[..., 0, :]
     t_out = (R @ s_k[..., None])[..., 0] + t

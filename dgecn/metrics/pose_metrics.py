@@ -140,8 +140,7 @@ class PoseMetrics(Metric):
         )
         if self.bop19:
             add_average_recalls(out, e["obj_id"], e["err_mssd"], e["err_mspd"], self.objects, self.image_width)
-        if all(k in e for k in ("err_re", "err_te", "err_tz")):
-            add_median_errors(out, e["obj_id"], {"re_median": e["err_re"], "te_median": e["err_te"], "tz_median": e["err_tz"]})
+        add_median_errors(out, e["obj_id"], {"re_median": e["err_re"], "te_median": e["err_te"], "tz_median": e["err_tz"]})
         finite = torch.isfinite(e["err_add"])
         out["add_mean"] = float(e["err_add"][finite].mean()) if finite.any() else float("nan")
         out["n_invalid"] = int((~finite).sum())
