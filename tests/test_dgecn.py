@@ -167,6 +167,21 @@ def test_extractor_correspondences_contract_and_gradients(dm, batch):
     assert set(terms) == {"loss_depth", "loss_seg", "loss_kp", "loss_kp_dist", "kp_vs_centre"} and all(torch.isfinite(v) for v in terms.values())
 
 
+def test_keypoint_diagnostics_are_the_training_terms_without_gradients(dm, batch):
+    """val/kp_vs_centre and val/loss_kp_dist are the numbers the training logs, on the same
+    outputs; a batch without masks gives none (not a 0 that reads as exact keypoints)."""
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "use_depth": False}).eval()
+    out = ext(batch)
+    terms, diag = ext.losses(out, batch), ext.keypoint_diagnostics(out, batch)
+    assert set(diag) == {"loss_kp_dist", "kp_vs_centre"} and not any(v.requires_grad for v in diag.values())
+    for k in diag:
+        assert diag[k].item() == pytest.approx(terms[k].item(), rel=1e-6)
+    assert diag["kp_vs_centre"].item() > 0.5  # an untrained head is far from exact
+    no_masks = {**batch, "has_seg": torch.zeros_like(batch["has_seg"])}
+    assert ext.keypoint_diagnostics(out, no_masks) == {}
+
+
 def test_extractor_without_depth_and_bad_options(dm, batch):
     ext = DGECNExtractor(dm.objects, **{**SMALL, "use_depth": False})
     assert ext.depth_net is None and ext.kfa is None

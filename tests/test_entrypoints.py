@@ -131,6 +131,8 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     fit_train = m["fit"]["last_train"]
     assert "train/loss_seg" in fit_train and "train/loss_kp" in fit_train
     assert ("train/loss_pose" in fit_train) == (pnp not in ("ransac_epnp", "pvnet_uncertainty"))  # non-differentiable heads: lambda4 = 0
+    # the keypoint diagnostics on the validation's GT RoIs, for the extractors with per-cell keypoints
+    assert ("val/kp_vs_centre" in m["fit"]["last_val"]) == (extractor in ("dgecn", "segdriven"))
     if extractor == "dgecn":
         assert "train/loss_depth" in fit_train
         assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth

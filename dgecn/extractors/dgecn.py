@@ -298,6 +298,23 @@ class DGECNExtractor(nn.Module):
         terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
         return terms
 
+    @torch.no_grad()
+    def keypoint_diagnostics(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
+        """``loss_kp_dist`` (L_k, grid cells) and ``kp_vs_centre`` of ``outputs`` made on the GT
+        RoIs, without gradients: the validation's view of the training diagnostics (a falling
+        ``train/kp_vs_centre`` beside a flat ``val/kp_vs_centre`` is a head that memorises its
+        training images). Empty for an extractor with no per-cell keypoints (PVNet's vectors,
+        GDR-Net's coordinates) or a batch without masks."""
+        roi, rois = outputs["roi"], outputs["rois"]
+        if "kp_cells" not in roi:
+            return {}
+        mask = self.gt_mask_cells(batch, rois)
+        if not mask.any():
+            return {}
+        kp_gt = self.gt_keypoint_cells(batch, roi)
+        return {"loss_kp_dist": keypoint_loss(roi["kp_cells"], kp_gt, mask),
+                "kp_vs_centre": keypoint_error_vs_centre(roi["kp_cells"], kp_gt, self.gt_centre_cells(batch, roi), mask)}
+
     def seg_loss(self, img: dict, batch: dict) -> torch.Tensor:
         """L_s: the focal loss at the cell centres of the stride-4 map (class 0 background,
         1.. the objects); images without masks are ignored."""

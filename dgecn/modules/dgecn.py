@@ -90,8 +90,9 @@ class DGECN(PoseModule):
         return any(p.requires_grad for p in self.parameters())
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
-        """The pose metrics, and ``val/depth_abs_rel`` (mean |d - d_gt| / d_gt of the DRN depth
-        where both are known), from one pass of the full-image network."""
+        """The pose metrics, ``val/depth_abs_rel`` (mean |d - d_gt| / d_gt of the DRN depth
+        where both are known), from one pass of the full-image network, and the extractor's
+        ``keypoint_diagnostics`` on the GT RoIs (``val/kp_vs_centre``, ``val/loss_kp_dist``)."""
         self._check_batch(batch)
         image_out = self.extractor.forward_image(batch)
         targets = pose_targets(batch)
@@ -102,6 +103,11 @@ class DGECN(PoseModule):
                 abs_rel = ((image_out["depth"][m] - gt[m]).abs() / gt[m]).mean()
                 self.log("val/depth_abs_rel", abs_rel, batch_size=int(targets.obj_id.shape[0]))
         self._update(self.val_metrics, self.estimate(batch, image_out), targets)
+        if hasattr(self.extractor, "keypoint_diagnostics"):  # L_k and kp_vs_centre on the GT RoIs (no zoom-in jitter)
+            rois = self.extractor.gt_rois(batch)
+            out = {"image": image_out, "rois": rois, "roi": self.extractor.forward_rois(batch, image_out, rois)}
+            for k, v in self.extractor.keypoint_diagnostics(out, batch).items():
+                self.log(f"val/{k}", v, batch_size=int(targets.obj_id.shape[0]))
 
     @staticmethod
     def _check_batch(batch: dict) -> None:
