@@ -94,6 +94,8 @@ class DGECNExtractor(nn.Module):
 
     #: each group's hypotheses share one 3D point (a keypoint); GDR-Net's do not
     dense_x3d = False
+    #: ``forward_rois`` gives per-cell keypoints (``kp_cells``), which ``keypoint_diagnostics`` reads
+    keypoint_cells = True
 
     @property
     def map_channels(self) -> int | None:
@@ -303,11 +305,9 @@ class DGECNExtractor(nn.Module):
         """``loss_kp_dist`` (L_k, grid cells) and ``kp_vs_centre`` of ``outputs`` made on the GT
         RoIs, without gradients: the validation's view of the training diagnostics (a falling
         ``train/kp_vs_centre`` beside a flat ``val/kp_vs_centre`` is a head that memorises its
-        training images). Empty for an extractor with no per-cell keypoints (PVNet's vectors,
-        GDR-Net's coordinates) or a batch without masks."""
+        training images). Empty for a batch without masks (not a 0 that reads as exact keypoints).
+        Only for extractors with ``keypoint_cells``."""
         roi, rois = outputs["roi"], outputs["rois"]
-        if "kp_cells" not in roi:
-            return {}
         mask = self.gt_mask_cells(batch, rois)
         if not mask.any():
             return {}

@@ -52,6 +52,7 @@ class GDRNetExtractor(DGECNExtractor):
     """
 
     dense_x3d = True
+    keypoint_cells = False  # per-cell 3D coordinates, not keypoints: no keypoint diagnostics
 
     @property
     def map_channels(self) -> int:

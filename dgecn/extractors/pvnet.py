@@ -50,6 +50,7 @@ class PVNetExtractor(DGECNExtractor):
     """
 
     map_channels = None  # sparse form only
+    keypoint_cells = False  # per-cell unit vectors, not keypoints: no keypoint diagnostics
 
     def __init__(self, objects: Mapping[int, ObjectModel], inlier_cos: float = 0.999, vote_seed: int = 0, vector_weight: float = 1.0, **kwargs) -> None:
         super().__init__(objects, **kwargs)

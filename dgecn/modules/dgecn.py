@@ -103,7 +103,7 @@ class DGECN(PoseModule):
                 abs_rel = ((image_out["depth"][m] - gt[m]).abs() / gt[m]).mean()
                 self.log("val/depth_abs_rel", abs_rel, batch_size=int(targets.obj_id.shape[0]))
         self._update(self.val_metrics, self.estimate(batch, image_out), targets)
-        if hasattr(self.extractor, "keypoint_diagnostics"):  # L_k and kp_vs_centre on the GT RoIs (no zoom-in jitter)
+        if getattr(self.extractor, "keypoint_cells", False):  # L_k and kp_vs_centre on the GT RoIs (no zoom-in jitter)
             rois = self.extractor.gt_rois(batch)
             out = {"image": image_out, "rois": rois, "roi": self.extractor.forward_rois(batch, image_out, rois)}
             for k, v in self.extractor.keypoint_diagnostics(out, batch).items():
