@@ -7,6 +7,12 @@ zoom-in crop with ``K_crop`` and the targets every stage needs in it (visible ma
 2D keypoints, xyz coordinate map, surface-region labels). ``collate_bop`` stacks images and
 concatenates instances (``inst_image`` says which image each belongs to).
 
+Augmentation (training only) changes ``rgb``, what the networks see. The neighbour views are
+not augmented, so a training item also carries ``rgb_unaugmented``, the image as stored: the
+photometric loss compares the neighbours, warped, with it (as Monodepth2 feeds the network
+the jittered frame and computes its loss on the original ones). Without augmentation the key
+is absent and ``rgb`` is that image.
+
 Relative motion of a neighbour view: ``X_nbr = T_rel[:3, :3] X + T_rel[:3, 3]`` for a point
 ``X`` in this view's camera frame (metres). It comes from ``cam_R_w2c/cam_t_w2c`` when both
 views have them, else from the poses of the objects seen in both views (the scene is static);
@@ -380,12 +386,14 @@ class BOPDataset(Dataset):
         depth = self._load_depth(sc, im_id)
         gt_ids = self._instances(sc, im_id)
         masks = {g: self._load_mask(sc, im_id, g) for g in gt_ids}
+        extra = {}
         if self.train and self.augment is not None:
             fg = None
             if sc.has_masks:
                 fg = np.zeros((H, W), bool)
                 for m in masks.values():
                     fg |= m
+            extra["rgb_unaugmented"] = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))  # the photometric loss's target
             rgb = self.augment(rgb, fg, rng)
         inst = []
         seg = np.zeros((H, W), np.int64)  # obj_id of the visible instance per pixel, 0 = background
@@ -404,7 +412,7 @@ class BOPDataset(Dataset):
             det = {"det_obj_id": torch.tensor([d["obj_id"] for d in found], dtype=torch.long),
                    "det_bbox": torch.as_tensor(np.array([d["bbox"] for d in found]).reshape(-1, 4), dtype=torch.float32),
                    "det_score": torch.tensor([d["score"] for d in found], dtype=torch.float32)}
-        return det | {
+        return det | extra | {
             "rgb": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
             "K": torch.as_tensor(K, dtype=torch.float32),
             "depth": torch.from_numpy(depth[None]) if depth is not None else torch.zeros(1, H, W),
@@ -487,6 +495,8 @@ def collate_bop(samples: list[dict]) -> dict[str, Any]:
     if len(sizes) != 1:
         raise ValueError(f"collate_bop: images of one batch must share a size, got {sorted(sizes)}")
     out: dict[str, Any] = {k: torch.stack([s[k] for s in samples]) for k in ("rgb", "K", "depth", "has_depth", "seg", "has_seg", "scene_id", "im_id")}
+    if any("rgb_unaugmented" in s for s in samples):  # augmented training images: their stored image (the photometric target)
+        out["rgb_unaugmented"] = torch.stack([s.get("rgb_unaugmented", s["rgb"]) for s in samples])
     insts = [(b, i) for b, s in enumerate(samples) for i in s["instances"]]
     keys = list(insts[0][1]) if insts else []
     out["inst"] = {k: torch.stack([i[k] for _, i in insts]) for k in keys}

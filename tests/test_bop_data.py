@@ -154,6 +154,21 @@ def test_augmentation_only_in_training(root):
     assert aug.min() >= 0 and aug.max() <= 1
 
 
+def test_an_augmented_item_keeps_its_stored_image_for_the_photometric_loss(root):
+    """The neighbour views are not augmented, so the photometric target must not be either:
+    an augmented training item carries ``rgb_unaugmented`` (the stored image), and the batch
+    stacks it; without augmentation there is no such key."""
+    reg = ObjectRegistry(root)
+    plain = BOPDataset(root, ["train_pbr"], reg, train=False)[0]
+    ds = BOPDataset(root, ["train_pbr"], reg, train=True, augment=Augment(color_prob=1.0, noise_prob=1.0, bg_prob=1.0), num_neighbours=2)
+    item = ds[0]
+    assert torch.equal(item["rgb_unaugmented"], plain["rgb"]) and not torch.allclose(item["rgb"], plain["rgb"], atol=0.01)
+    assert "rgb_unaugmented" not in plain and "rgb_unaugmented" not in BOPDataset(root, ["train_pbr"], reg, train=True)[0]
+    batch = collate_bop([item, ds[1]])
+    assert batch["rgb_unaugmented"].shape == batch["rgb"].shape and torch.equal(batch["rgb_unaugmented"][0], plain["rgb"])
+    assert "rgb_unaugmented" not in collate_bop([plain])
+
+
 def test_missing_root_split_and_files_name_what_was_expected(copy, tmp_path):
     reg = ObjectRegistry(copy)
     with pytest.raises(FileNotFoundError, match=r"data.root=.*nope does not exist.*models_eval"):

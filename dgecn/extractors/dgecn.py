@@ -351,8 +351,11 @@ class DGECNExtractor(nn.Module):
         return mask & batch["has_seg"][rois["image_index"]].view(-1, 1, 1)
 
     def _depth_loss(self, img: dict, batch: dict) -> torch.Tensor:
+        """L_d of both decoders, averaged. The photometric term and the smoothness's edges use
+        ``rgb_unaugmented`` when the batch has it (an augmented training batch: the neighbour
+        views are not augmented, so the jittered ``rgb`` would not match them anywhere)."""
         total = 0.0
-        rgb, K, nbr = batch["rgb"], batch["K"], batch["neighbours_rgb"]
+        rgb, K, nbr = batch.get("rgb_unaugmented", batch["rgb"]), batch["K"], batch["neighbours_rgb"]
         s = self.photometric_scale
         if s < 1 and self.depth_loss_mode != "supervised":
             B, S = nbr.shape[:2]

@@ -1,7 +1,7 @@
 """Training losses (paper section 3.4): L_d, L_s, L_k and L_p."""
 
 from .depth import photometric_error, photometric_loss, smoothness_loss, ssim_dissimilarity, supervised_depth_loss, warp_view
-from .keypoint import confidence_loss, keypoint_error_vs_centre, keypoint_loss
+from .keypoint import confidence_loss, keypoint_error_sums, keypoint_error_vs_centre, keypoint_loss
 from .pose import point_matching_loss, reprojection_loss
 from .segmentation import focal_loss
 
@@ -9,6 +9,7 @@ __all__ = [
     "confidence_loss",
     "focal_loss",
     "keypoint_error_vs_centre",
+    "keypoint_error_sums",
     "keypoint_loss",
     "photometric_error",
     "photometric_loss",

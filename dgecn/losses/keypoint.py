@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import torch
 
-__all__ = ["keypoint_loss", "confidence_loss", "keypoint_error_vs_centre"]
+__all__ = ["keypoint_loss", "confidence_loss", "keypoint_error_vs_centre", "keypoint_error_sums"]
 
 
 def keypoint_loss(kp_pred: torch.Tensor, kp_gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
@@ -30,6 +30,19 @@ def confidence_loss(conf: torch.Tensor, kp_pred: torch.Tensor, kp_gt: torch.Tens
     return (conf - torch.exp(-err / scale))[m].abs().mean() if m.any() else (conf * 0).sum()
 
 
+def keypoint_error_sums(kp_pred: torch.Tensor, kp_gt: torch.Tensor, centre_gt: torch.Tensor, mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per instance, the two sums of ``keypoint_error_vs_centre``: ``(err, base)``, each ``(n,)``
+    in the units of ``kp_gt``, so a ratio over several batches or one object is ``err.sum() /
+    base.sum()`` of the rows it covers (not a mean of per-batch ratios).
+
+    Args: as ``keypoint_error_vs_centre``.
+    """
+    err = (kp_pred - kp_gt[:, :, None, None]).norm(dim=-1)  # (n, G, R, R)
+    base = (centre_gt[:, None] - kp_gt).norm(dim=-1)[:, :, None, None].expand_as(err)
+    m = mask[:, None].expand_as(err).to(err.dtype)
+    return (err * m).flatten(1).sum(1), (base * m).flatten(1).sum(1)
+
+
 def keypoint_error_vs_centre(kp_pred: torch.Tensor, kp_gt: torch.Tensor, centre_gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
     """A diagnostic, not a loss: L_k's distance relative to that of the pose-blind answer which
     puts every keypoint at the projection of the object's centre.
@@ -43,11 +56,10 @@ def keypoint_error_vs_centre(kp_pred: torch.Tensor, kp_gt: torch.Tensor, centre_
         mask: ``(n, R, R)`` the cells that predict.
 
     Returns:
-        scalar: ``sum ||kp_ij - kp_i*|| / sum ||c* - kp_i*||`` over the same cells and keypoints.
+        scalar: ``sum ||kp_ij - kp_i*|| / sum ||c* - kp_i*||`` over the same cells and keypoints
+        (0 when no cell predicts).
     """
-    err = (kp_pred - kp_gt[:, :, None, None]).norm(dim=-1)  # (n, G, R, R)
-    base = (centre_gt[:, None] - kp_gt).norm(dim=-1)[:, :, None, None].expand_as(err)
-    m = mask[:, None].expand_as(err)
-    if not m.any():
+    if not mask.any():
         return (kp_pred * 0).sum()
-    return err[m].sum() / base[m].sum().clamp_min(1e-6)
+    err, base = keypoint_error_sums(kp_pred, kp_gt, centre_gt, mask)
+    return err.sum() / base.sum().clamp_min(1e-6)
