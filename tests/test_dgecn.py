@@ -46,6 +46,22 @@ def test_roi_crop_and_intrinsics_equal_the_datamodule_crop():
 
 
 # ------------------------------------------------------------------ depth
+def test_the_depth_loss_compares_the_neighbours_with_the_unaugmented_image(dm, batch):
+    """An augmented training batch: L_d warps the (unaugmented) neighbours onto ``rgb_unaugmented``,
+    not onto the jittered ``rgb`` the network sees, which matches them nowhere."""
+    torch.manual_seed(0)
+    ex = DGECNExtractor(dm.objects, **SMALL)
+    out = ex(batch)
+    gt = batch["depth"].clone()
+    gt[gt == 0] = 2.0
+    for k in ("a", "b"):  # both decoders at the GT depth: the warp then matches where the target is right
+        out["image"][f"depth_{k}"] = gt
+    jittered = batch["rgb"] * 0.6 + 0.3
+    clean = ex.losses(out, batch)["loss_depth"]
+    assert ex.losses(out, dict(batch, rgb=jittered, rgb_unaugmented=batch["rgb"]))["loss_depth"].item() == pytest.approx(clean.item(), rel=1e-6)
+    assert ex.losses(out, dict(batch, rgb=jittered))["loss_depth"] > 1.2 * clean
+
+
 def test_the_photometric_loss_prefers_the_true_depth(batch):
     """Warping the neighbour views with the GT depth explains the image better than any
     perturbed depth (scaled or noisy) on real synth views."""
@@ -249,6 +265,53 @@ def test_inference_benchmark_counts_images_and_rois(root, tmp_path):
     # 3 test images at batch 2: the warm-up batch holds 2, the timed one 1
     assert r["images"] == 1 and r["rois"] >= 1 and r["rois_per_s"] == pytest.approx(r["rois"] / r["seconds"])
     assert json.loads(out.read_text())["threads"] == torch.get_num_threads()
+
+
+SMALL_OVERRIDES = ["data.batch_size=2", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
+                   "extractor.fpn_channels=16", "extractor.fuse_channels=16", "extractor.depth_channels=8"]
+
+
+def test_keypoint_ratios_pool_the_instances_and_leave_the_extractor_as_it_was(dm, batch):
+    from dgecn.benchmarks.keypoint_generalisation import keypoint_ratios
+
+    torch.manual_seed(0)
+    ex = DGECNExtractor(dm.objects, **SMALL)
+    ex.train()
+    before = {k: v.clone() for k, v in ex.state_dict().items()}
+    bs = keypoint_ratios(ex, [batch], batch_stats=True)  # BatchNorm on the batch's statistics, on a copy
+    assert ex.training and all(torch.equal(before[k], v) for k, v in ex.state_dict().items())  # running stats untouched
+    r, one = keypoint_ratios(ex, [batch, batch]), keypoint_ratios(ex, [batch])
+    assert ex.training  # the mode it had
+    ex.eval()
+    with torch.no_grad():
+        out = ex(batch)
+        ref = keypoint_error_vs_centre(out["roi"]["kp_cells"], ex.gt_keypoint_cells(batch, out["roi"]),
+                                       ex.gt_centre_cells(batch, out["roi"]), ex.gt_mask_cells(batch, out["rois"]))
+    assert r["all"] == pytest.approx(ref.item(), rel=1e-5)  # the same batch twice: the ratio of one
+    assert r["all"] == pytest.approx(one["all"]) and r["per_object"] == pytest.approx(one["per_object"])
+    assert set(r["per_object"]) <= set(batch["inst"]["obj_id"].tolist()) and r["instances"] == 2 * one["instances"] > 0
+    assert bs["all"] != pytest.approx(r["all"], rel=1e-6)  # an untrained network's BatchNorm: batch statistics differ
+
+
+def test_keypoint_generalisation_benchmark_fits_a_fixed_batch(root, tmp_path):
+    """On one fixed batch the head brings its keypoints closer (its targets, crops and head work),
+    and the CSV holds one row per measurement."""
+    from dgecn.benchmarks.keypoint_generalisation import main
+
+    out = tmp_path / "kp.csv"
+    r = main(["--fixed-batch", "--steps", "30", "--every", "15", "--csv", str(out), f"data.root={root}", "data.augment=null",
+              "model.optimizer.lr=3e-3", *SMALL_OVERRIDES])
+    first, last = r["rows"]
+    assert [first["step"], last["step"]] == [15, 30] and last["train_seconds"] > first["train_seconds"] > 0
+    # measured with the batch's statistics: this early, BatchNorm's running averages still lag the weights
+    assert last["train_batch_stats"] < 0.8 * first["train_batch_stats"] and last["train_step"] < first["train_step"]
+    assert r["reference"]["pose_blind"] == 1.0 and 0 < last["val"] < 10
+    lines = out.read_text().splitlines()
+    assert lines[0].startswith("step,train_seconds,loss,train_step,train,train_batch_stats,val,val_batch_stats") and len(lines) == 3
+    with pytest.raises(ValueError, match="per-cell keypoints"):
+        main(["--steps", "1", f"data.root={root}", "extractor=pvnet", "data.batch_size=2"])
+    with pytest.raises(SystemExit):
+        main(["--terms", "photo", f"data.root={root}"])
 
 
 def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
