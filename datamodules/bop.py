@@ -42,7 +42,7 @@ from .resumable import EpochShuffleSampler, ResumableDataLoader
 
 log = logging.getLogger(__name__)
 
-__all__ = ["BOPDataModule", "BOPDataset", "Augment", "collate_bop", "relative_motion", "scan_split"]
+__all__ = ["BOPDataModule", "BOPDataset", "Augment", "closest_views", "collate_bop", "relative_motion", "rotation_angle_deg", "scan_split"]
 
 LAYOUT = (
     "<root>/models_eval/models_info.json and obj_XXXXXX.ply, "
@@ -190,6 +190,28 @@ class Augment:
         return np.clip(out, 0, 1).astype(np.float32)
 
 
+def rotation_angle_deg(T: np.ndarray) -> float:
+    """The rotation angle (degrees) of a ``(4, 4)`` or ``(3, 3)`` motion."""
+    c = (np.trace(np.asarray(T)[:3, :3]) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+def closest_views(sc: SceneData, im_id: int, n: int) -> list[tuple[int, np.ndarray]]:
+    """The ``n`` other views of the scene whose camera is least rotated from ``im_id``'s (ties:
+    the shorter baseline), with their relative motion; views without one are skipped. The
+    cameras of a static scene look at it, so their rotation is the viewpoint change, and the
+    photometric loss needs the smallest one."""
+    found = []
+    for j in sc.gt:
+        if j == im_id or j not in sc.rgb_ext:
+            continue
+        T = relative_motion(sc, im_id, j)
+        if T is not None:
+            found.append((rotation_angle_deg(T), float(np.linalg.norm(T[:3, 3])), j, T))
+    found.sort(key=lambda f: f[:3])
+    return [(j, T) for _, _, j, T in found[:n]]
+
+
 # ---------------------------------------------------------------------------- dataset
 def _read_image(path: Path, flags: int = cv2.IMREAD_COLOR) -> np.ndarray:
     img = cv2.imread(str(path), flags)
@@ -213,8 +235,11 @@ class BOPDataset(Dataset):
         pad_scale: crop side = pad_scale x the box's longer side.
         scale_jitter, shift_jitter: dynamic zoom-in in training.
         num_neighbours: other views of the same scene per image (0 = none).
-        neighbour_window: neighbours are chosen among the ``neighbour_window`` views closest
-            in im_id (video datasets) on each side.
+        neighbour_order: ``im_id`` (video datasets: consecutive frames are close) or ``pose``
+            (views from random viewpoints, as pbr scenes and our synth: the ``num_neighbours``
+            views whose camera is least rotated from this one's, by the relative motion).
+        neighbour_window: with ``im_id``, neighbours are chosen among the ``neighbour_window``
+            views closest in im_id on each side (at random in training).
         min_visib_fract: instances less visible than this are skipped (and counted).
         augment: an ``Augment`` for training, or ``None``.
         xyz_maps: compute the xyz / region targets ("depth" from GT depth, "render" with the
@@ -237,6 +262,7 @@ class BOPDataset(Dataset):
         scale_jitter: float = 0.25,
         shift_jitter: float = 0.25,
         num_neighbours: int = 2,
+        neighbour_order: str = "im_id",
         neighbour_window: int = 5,
         min_visib_fract: float = 0.0,
         augment: Augment | None = None,
@@ -252,6 +278,9 @@ class BOPDataset(Dataset):
             raise FileNotFoundError(f"data.root={self.root} does not exist; expected a BOP dataset: {LAYOUT}")
         if xyz_maps not in ("auto", "depth", "render", "off"):
             raise ValueError(f"data.xyz_maps must be auto|depth|render|off, got {xyz_maps!r}")
+        if neighbour_order not in ("im_id", "pose"):
+            raise ValueError(f"data.neighbour_order must be im_id|pose, got {neighbour_order!r}")
+        self.neighbour_order = neighbour_order
         self.registry, self.train = registry, train
         self.crop_size, self.out_size, self.pad_scale = int(crop_size), int(out_size), float(pad_scale)
         self.scale_jitter, self.shift_jitter = scale_jitter, shift_jitter
@@ -350,6 +379,8 @@ class BOPDataset(Dataset):
     def _neighbours(self, sc: SceneData, im_id: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
         if self.num_neighbours <= 0:
             return []
+        if self.neighbour_order == "pose":
+            return closest_views(sc, im_id, self.num_neighbours)
         others = sorted((abs(j - im_id), j) for j in sc.gt if j != im_id and j in sc.rgb_ext)
         cands = [j for _, j in others[: 2 * self.neighbour_window]]
         if self.train:
@@ -584,6 +615,7 @@ class BOPDataModule(LightningDataModule):
         scale_jitter: float = 0.25,
         shift_jitter: float = 0.25,
         num_neighbours: int = 2,
+        neighbour_order: str = "im_id",
         min_visib_fract: float = 0.1,
         xyz_maps: str = "auto",
         detections: str | None = None,
@@ -629,7 +661,7 @@ class BOPDataModule(LightningDataModule):
         self.augment = Augment(**augment) if augment else None
         self.ds_kwargs = dict(
             crop_size=crop_size, out_size=out_size, pad_scale=pad_scale, scale_jitter=scale_jitter, shift_jitter=shift_jitter,
-            num_neighbours=num_neighbours, xyz_maps=xyz_maps, seed=seed,
+            num_neighbours=num_neighbours, neighbour_order=neighbour_order, xyz_maps=xyz_maps, seed=seed,
         )
         self.min_visib_fract = min_visib_fract
         self.detections = None

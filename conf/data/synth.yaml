@@ -9,7 +9,8 @@ synth:                    # SynthParams (datamodules/synth/generate.py); ~10 s o
   scenes: 16              # train_pbr scenes
   test_scenes: 3
   val_scenes: 2
-  views: 8                # static-scene camera views (neighbour views for the photometric loss)
+  views: 8                # static-scene camera views (neighbour views for the photometric loss) ...
+  clip_views: 2           # ... in short camera paths of this many views, 4-8 deg apart: each view has a close neighbour
   width: 320
   height: 240
   focal: 360.0
@@ -32,6 +33,7 @@ pad_scale: 1.5
 scale_jitter: 0.25        # dynamic zoom-in (training only)
 shift_jitter: 0.25
 num_neighbours: 2
+neighbour_order: pose      # the views least rotated from each view (random viewpoints, not a video: im_id order means nothing)
 min_visib_fract: 0.1
 xyz_maps: auto            # auto | depth | render | off
 detections: null          # a BOP detections JSON for the test split (model.test_instances=file)

@@ -5,7 +5,12 @@ yaw, a random resting side, no interpenetration; they occlude each other from lo
 by one directional light with random direction, intensity and tint (Lambertian, so every view
 of a scene sees the same colours: what a photometric loss between neighbour views needs),
 seen by ``views`` cameras looking at the scene from random azimuths, elevations and
-distances. Per view: ``rgb/`` (PNG), ``depth/`` (uint16, ``depth_scale`` = 0.1 mm per unit),
+distances. With ``clip_views`` > 1 the views come in short camera paths: each path starts at a
+random viewpoint and its next views move a few degrees along the orbit (azimuth steps of
+4-8 degrees, elevation +-2 degrees, distance x0.97-1.03), as consecutive video frames do. A
+view then has neighbours close enough for the photometric loss (between random viewpoints
+20-180 degrees apart, a depth 10 % off warps as badly as a constant one: the loss has no basin
+to descend). Per view: ``rgb/`` (PNG), ``depth/`` (uint16, ``depth_scale`` = 0.1 mm per unit),
 ``mask/`` and ``mask_visib/`` (``IMID_GTID.png``), and the entries of ``scene_gt.json``,
 ``scene_gt_info.json`` and ``scene_camera.json`` (with ``cam_R_w2c``/``cam_t_w2c``).
 Splits: ``train_pbr`` and ``test`` (+ ``test_targets_bop19.json``).
@@ -44,6 +49,7 @@ class SynthParams:
     test_scenes: int = 3
     val_scenes: int = 2  # the "val" split: model selection never sees the test scenes
     views: int = 8  # camera views per scene
+    clip_views: int = 1  # consecutive views per short camera path (1 = every view from a random viewpoint)
     width: int = 320
     height: int = 240
     focal: float = 360.0  # px
@@ -53,7 +59,7 @@ class SynthParams:
     version: int = 1  # bump when the generator changes what it writes
 
     def __post_init__(self) -> None:
-        for k in ("scenes", "views", "width", "height"):
+        for k in ("scenes", "views", "clip_views", "width", "height"):
             if getattr(self, k) < 1:
                 raise ValueError(f"synth {k} must be >= 1, got {getattr(self, k)}")
         for k in ("test_scenes", "val_scenes"):
@@ -171,9 +177,17 @@ def render_scene(
     center = np.array([0.0, 0.0, 0.03])
     scene_gt, scene_info, scene_cam = {}, {}, {}
     for im_id in range(params.views):
-        az, el, dist = rng.uniform(0, 2 * np.pi), np.deg2rad(rng.uniform(20, 60)), rng.uniform(0.45, 0.7)
+        if im_id % params.clip_views == 0:  # a random viewpoint (a new camera path)
+            az, el, dist = rng.uniform(0, 2 * np.pi), np.deg2rad(rng.uniform(20, 60)), rng.uniform(0.45, 0.7)
+            target = center + rng.normal(0, 0.02, 3)
+            direction = 1.0 if params.clip_views == 1 else rng.choice([-1.0, 1.0])
+        else:  # a few degrees further along the path
+            az = az + direction * np.deg2rad(rng.uniform(4, 8))
+            el = float(np.clip(el + np.deg2rad(rng.uniform(-2, 2)), np.deg2rad(15), np.deg2rad(65)))
+            dist = dist * rng.uniform(0.97, 1.03)
+            target = target + rng.normal(0, 0.003, 3)
         eye = center + dist * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        R_w2c, t_w2c = look_at(eye, center + rng.normal(0, 0.02, 3))
+        R_w2c, t_w2c = look_at(eye, target)
         poses = [(R_w2c @ T[:3, :3], R_w2c @ T[:3, 3] + t_w2c) for T in m2w]
         out = renderer.render([*meshes, ground_mesh], [*poses, (R_w2c, t_w2c)], K, (W, H))
         bg = out.inst < 0
