@@ -189,9 +189,35 @@ def test_generation_is_deterministic_and_cached(tmp_path, monkeypatch):
     assert dataset_dir(tmp_path / "cache", SynthParams(**{**params.__dict__, "views": 3})) != root
 
 
+def test_clip_views_give_every_view_a_close_neighbour_and_pose_order_finds_it(tmp_path):
+    """``clip_views=2``: views 2k and 2k+1 are 4-8 deg apart (one camera path), the paths start
+    from independent viewpoints; ``neighbour_order=pose`` picks the path's other view first,
+    where the im_id order (a video's) would take the next path's."""
+    from datamodules.bop import BOPDataset, closest_views, rotation_angle_deg
+    from datamodules.registry import ObjectRegistry
+
+    params = SynthParams(scenes=1, test_scenes=0, val_scenes=0, views=6, clip_views=2, width=64, height=48, focal=70.0, num_objects=2, seed=5)
+    root = generate(tmp_path / "clips", params)
+    sc = scan_split(root, "train_pbr")[0]
+    step = [rotation_angle_deg(relative_motion(sc, a, a + 1)) for a in range(5)]
+    assert all(3.5 < step[a] < 10 for a in (0, 2, 4))  # within a path (azimuth 4-8 deg, elevation +-2 deg)
+    assert all(abs(step[a]) > 10 for a in (1, 3))  # from one path's end to the next path's start: unrelated viewpoints (a near-certain draw)
+    for im_id in range(6):
+        assert [j for j, _ in closest_views(sc, im_id, 1)] == [im_id ^ 1]
+    reg = ObjectRegistry(root)
+    by_pose = BOPDataset(root, ["train_pbr"], reg, num_neighbours=1, neighbour_order="pose")
+    by_id = BOPDataset(root, ["train_pbr"], reg, num_neighbours=1)
+    item = next(i for i, (_, im) in enumerate(by_pose.items) if im == 2)
+    assert by_pose[item]["neighbours_im_id"].tolist() == [3] and by_id[item]["neighbours_im_id"].tolist() == [1]
+    with pytest.raises(ValueError, match="data.neighbour_order must be im_id|pose"):
+        BOPDataset(root, ["train_pbr"], reg, neighbour_order="time")
+
+
 def test_bad_synth_params():
     with pytest.raises(ValueError, match="views"):
         SynthParams(views=0)
+    with pytest.raises(ValueError, match="clip_views"):
+        SynthParams(clip_views=0)
     from datamodules.synth import make_objects
 
     with pytest.raises(ValueError, match="num_objects"):
