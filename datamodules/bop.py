@@ -281,6 +281,7 @@ class BOPDataset(Dataset):
         if neighbour_order not in ("im_id", "pose"):
             raise ValueError(f"data.neighbour_order must be im_id|pose, got {neighbour_order!r}")
         self.neighbour_order = neighbour_order
+        self._closest: dict[tuple[str, int, int], list[tuple[int, np.ndarray]]] = {}
         self.registry, self.train = registry, train
         self.crop_size, self.out_size, self.pad_scale = int(crop_size), int(out_size), float(pad_scale)
         self.scale_jitter, self.shift_jitter = scale_jitter, shift_jitter
@@ -379,8 +380,11 @@ class BOPDataset(Dataset):
     def _neighbours(self, sc: SceneData, im_id: int, rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
         if self.num_neighbours <= 0:
             return []
-        if self.neighbour_order == "pose":
-            return closest_views(sc, im_id, self.num_neighbours)
+        if self.neighbour_order == "pose":  # fixed per view: computed once (a pbr scene has ~1000 views)
+            key = (sc.split, sc.scene_id, im_id)
+            if key not in self._closest:
+                self._closest[key] = closest_views(sc, im_id, self.num_neighbours)
+            return self._closest[key]
         others = sorted((abs(j - im_id), j) for j in sc.gt if j != im_id and j in sc.rgb_ext)
         cands = [j for _, j in others[: 2 * self.neighbour_window]]
         if self.train:

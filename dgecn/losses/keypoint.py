@@ -39,8 +39,9 @@ def keypoint_error_sums(kp_pred: torch.Tensor, kp_gt: torch.Tensor, centre_gt: t
     """
     err = (kp_pred - kp_gt[:, :, None, None]).norm(dim=-1)  # (n, G, R, R)
     base = (centre_gt[:, None] - kp_gt).norm(dim=-1)[:, :, None, None].expand_as(err)
-    m = mask[:, None].expand_as(err).to(err.dtype)
-    return (err * m).flatten(1).sum(1), (base * m).flatten(1).sum(1)
+    m = mask[:, None].expand_as(err)
+    zero = err.new_zeros(())
+    return torch.where(m, err, zero).flatten(1).sum(1), torch.where(m, base, zero).flatten(1).sum(1)
 
 
 def keypoint_error_vs_centre(kp_pred: torch.Tensor, kp_gt: torch.Tensor, centre_gt: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
