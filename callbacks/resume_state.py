@@ -1,5 +1,6 @@
-"""What a resumed run needs beyond the weights and the loops: the RNG states and the training
-loader's position in its epoch, saved in every checkpoint and put back on resume."""
+"""What a resumed run needs beyond the weights and the loops: the RNG states, the training
+loader's position in its epoch and the CSV log's length, saved in every checkpoint and put
+back on resume."""
 
 from __future__ import annotations
 
@@ -25,6 +26,11 @@ class ResumeState(Callback):
     Lightning's own stateful-loader restore does not reach the loader here: the LR schedule
     asks for ``trainer.estimated_stepping_batches``, which builds the loader before the loops'
     state is loaded, and the loader is not rebuilt after that.
+
+    With ``logger=csv`` (``callbacks.csv_logger.ResumableCSVLogger``) the checkpoint also
+    records how many rows ``metrics.csv`` had when it was saved, and a resumed run cuts the file
+    back to them: it keeps the interrupted run's curve up to the checkpoint, and the rows
+    logged after it are not there twice.
     """
 
     def __init__(self) -> None:
@@ -48,7 +54,19 @@ class ResumeState(Callback):
         loader = getattr(self._trainer, "train_dataloader", None) if self._trainer is not None else None
         if hasattr(loader, "state_dict"):
             state["train_loader"] = loader.state_dict()
+        csv_rows = self._csv_loggers()
+        if csv_rows:
+            state["csv_rows"] = [int(lg.rows_written()) for lg in csv_rows]
         return state
+
+    def _csv_loggers(self) -> list:
+        """The trainer's ``ResumableCSVLogger``s, on the rank that writes them."""
+        from .csv_logger import ResumableCSVLogger
+
+        t = self._trainer
+        if t is None or not t.is_global_zero:
+            return []
+        return [lg for lg in t.loggers if isinstance(lg, ResumableCSVLogger)]
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self._pending = dict(state_dict)
@@ -66,3 +84,5 @@ class ResumeState(Callback):
         loader = trainer.train_dataloader
         if "train_loader" in s and hasattr(loader, "load_state_dict"):
             loader.load_state_dict(s["train_loader"])
+        for lg, rows in zip(self._csv_loggers(), s.get("csv_rows", [])):
+            lg.truncate(int(rows))

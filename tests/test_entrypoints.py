@@ -1,3 +1,4 @@
+import csv
 import json
 import subprocess
 import sys
@@ -337,6 +338,17 @@ def test_kill_minus_9_then_ckpt_path_last_resumes_in_the_same_run_directory(tmp_
     assert read_metrics(run_dir)["per_condition"] == read_metrics(ref_dir)["per_condition"]
     runs = list((tmp_path / "resume_test" / "runs").iterdir())
     assert sum((r / "checkpoints").is_dir() for r in runs) == 1
+    # the curve survives: metrics.csv holds the rows before the kill once and those after it, as
+    # the uninterrupted run's (wall time aside); metrics.json's best epoch keeps its val row
+    def curve(d):
+        with open(d / "csv" / "metrics.csv", newline="") as f:
+            return [{k: v for k, v in r.items() if k != "val/elapsed_s"} for r in csv.DictReader(f)]
+    assert curve(run_dir) == curve(ref_dir), f"killed at step {step_at_kill}"
+    with open(run_dir / "csv" / "metrics.csv", newline="") as f:
+        clock = [float(r["val/elapsed_s"]) for r in csv.DictReader(f) if r.get("val/elapsed_s")]
+    assert len(clock) == 3 and clock == sorted(clock)  # the wall-time clock goes on from the checkpoint's
+    best, ref_best = read_metrics(run_dir)["fit"]["best"], read_metrics(ref_dir)["fit"]["best"]
+    assert {k: v for k, v in best.items() if k != "checkpoint"} == {k: v for k, v in ref_best.items() if k != "checkpoint"}
 
 
 def test_ckpt_path_last_without_a_previous_run_names_where_it_looked(tmp_path):

@@ -1,6 +1,7 @@
 """The shared base of the pose modules: NaN steps, BOP results, metrics.json."""
 
 import json
+import time
 
 import lightning as L
 import pytest
@@ -142,3 +143,27 @@ def test_checkpoints_hold_plain_hyperparameters(tmp_path):
     _fit(model, tmp_path, steps=1)
     ck = torch.load(tmp_path / "last.ckpt", weights_only=True)
     assert ck["dgecn_parts"] == {"model": "PnPStage", "head": "PointNetPnP"}
+
+
+def test_a_resumed_fit_keeps_the_val_history_and_the_wall_clock_and_a_test_does_not_touch_them(tmp_path):
+    torch.manual_seed(0)
+    objects = SphereDataModule(num_train=1).objects
+    build = lambda: PnPStage(head=PointNetPnP(hidden=16, fc=(32,)), objects=objects, optimizer=lambda params: torch.optim.Adam(params, 1e-3))  # noqa: E731
+    first = build()
+    _fit(first, tmp_path, steps=16)  # 2 epochs of 8 steps
+    saved = torch.load(tmp_path / "last.ckpt", weights_only=True)["dgecn_fit"]
+    assert [r["epoch"] for r in saved["val_history"]] == [0, 1] and saved["elapsed_s"] > 0
+
+    resumed = build()
+    dm = SphereDataModule(num_train=32, num_val=8, num_test=8, batch_size=4, test_sigmas=[0], test_outlier_ratio=0.1, num_hypotheses=20)
+    trainer = L.Trainer(max_steps=24, logger=False, enable_progress_bar=False, enable_model_summary=False, limit_val_batches=1,
+                        accelerator="cpu", enable_checkpointing=False)
+    trainer.fit(resumed, datamodule=dm, ckpt_path=tmp_path / "last.ckpt")
+    assert [r["epoch"] for r in resumed.val_history] == [0, 1, 2]
+    assert resumed.val_history[:2] == saved["val_history"]
+    assert resumed._elapsed_before == saved["elapsed_s"]
+    assert time.perf_counter() - resumed._fit_start > saved["elapsed_s"]  # the clock went on from the checkpoint's
+
+    tested = build()
+    L.Trainer(logger=False, enable_progress_bar=False, enable_model_summary=False, accelerator="cpu").test(tested, datamodule=dm, ckpt_path=tmp_path / "last.ckpt")
+    assert tested.val_history == [] and tested._elapsed_before == 0.0  # testing a checkpoint is not resuming it

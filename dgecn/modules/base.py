@@ -19,6 +19,7 @@ from typing import Any
 
 import torch
 from lightning import LightningModule
+from lightning.pytorch.trainer.states import TrainerFn
 from torch import nn
 
 from ..losses import point_matching_loss
@@ -167,6 +168,7 @@ class PoseModule(LightningModule, abc.ABC):
         self.test_results: list[dict] = []
         self.val_history: list[dict] = []
         self._fit_start: float | None = None
+        self._elapsed_before = 0.0  # wall time of the fit before the checkpoint a run resumed from
 
     def save_plain_hyperparameters(self, ignore: list[str]) -> None:
         """``save_hyperparameters`` of the caller's arguments with config containers made plain,
@@ -249,7 +251,7 @@ class PoseModule(LightningModule, abc.ABC):
             )
 
     def on_fit_start(self) -> None:
-        self._fit_start = time.perf_counter()
+        self._fit_start = time.perf_counter() - self._elapsed_before
 
     # ------------------------------------------------------------------ metrics
     def _update(self, metric: PoseMetrics, est: PoseEstimate, targets: PoseTargets) -> None:
@@ -412,6 +414,9 @@ class PoseModule(LightningModule, abc.ABC):
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["dgecn_parts"] = self.parts()
+        # a resumed fit continues the curve: metrics.json's val history and val/elapsed_s's clock
+        elapsed = time.perf_counter() - self._fit_start if self._fit_start is not None else self._elapsed_before
+        checkpoint["dgecn_fit"] = {"val_history": [dict(r) for r in self.val_history], "elapsed_s": float(elapsed)}
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         saved, built = checkpoint.get("dgecn_parts"), self.parts()
@@ -420,6 +425,12 @@ class PoseModule(LightningModule, abc.ABC):
                                if saved.get(k) != built.get(k))
             raise ValueError(f"this checkpoint was written by {saved} but the config builds {built} ({differ}); "
                              "pass the same model=, extractor= and pnp= as the run that wrote it")
+        fit = checkpoint.get("dgecn_fit")
+        if fit is not None and getattr(self, "_trainer", None) is not None and self.trainer.state.fn == TrainerFn.FITTING:  # resuming, not testing a checkpoint
+            self.val_history = [dict(r) for r in fit["val_history"]]
+            self._elapsed_before = float(fit["elapsed_s"])
+            if self._fit_start is not None:
+                self._fit_start = time.perf_counter() - self._elapsed_before
 
     # ---------------------------------------------------------------- optimiser
     def configure_optimizers(self):
