@@ -233,3 +233,28 @@ def test_cli_generates_a_dataset(tmp_path):
     assert p.returncode == 0, p.stderr[-2000:]
     assert "wrote 6 images (1 train_pbr + 1 test + 1 val" in p.stdout
     assert (tmp_path / "s" / "test" / "000000" / "rgb" / "000001.png").is_file()
+
+
+def test_the_test_and_val_scenes_do_not_depend_on_the_number_of_train_scenes(tmp_path):
+    """Version 2 seeds each scene by (seed, split, scene id): runs that differ in ``scenes`` are
+    tested on the same scenes. Version 1 (the earlier seeding) numbered the scenes across the
+    splits, so its test scene 0 with 2 train scenes is the third train scene of a 3-scene set."""
+    small = dict(test_scenes=1, val_scenes=1, views=2, width=48, height=36, focal=50.0, num_objects=2, seed=5)
+
+    def digest(root, split, scene):
+        h = hashlib.sha1()
+        for p in sorted((root / split / f"{scene:06d}").rglob("*")):
+            if p.is_file():
+                h.update(p.relative_to(root / split / f"{scene:06d}").as_posix().encode() + p.read_bytes())
+        return h.hexdigest()
+
+    a = generate(tmp_path / "a", SynthParams(scenes=1, **small))
+    b = generate(tmp_path / "b", SynthParams(scenes=2, **small))
+    assert digest(a, "test", 0) == digest(b, "test", 0) and digest(a, "val", 0) == digest(b, "val", 0)
+    assert digest(a, "train_pbr", 0) == digest(b, "train_pbr", 0) and digest(b, "train_pbr", 1) != digest(b, "train_pbr", 0)
+    assert digest(a, "test", 0) != digest(a, "train_pbr", 0)
+    old2 = generate(tmp_path / "v1_2", SynthParams(scenes=2, version=1, **{**small, "val_scenes": 0}))
+    old3 = generate(tmp_path / "v1_3", SynthParams(scenes=3, version=1, **{**small, "test_scenes": 0, "val_scenes": 0}))
+    assert digest(old2, "test", 0) == digest(old3, "train_pbr", 2)
+    with pytest.raises(ValueError, match="version must be 1 or 2"):
+        SynthParams(version=3)

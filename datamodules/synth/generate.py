@@ -35,7 +35,7 @@ from .objects import SynthObject, make_objects, models_info_entry
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SynthParams", "generate", "dataset_dir", "ensure_dataset", "look_at", "DEPTH_SCALE"]
+__all__ = ["SynthParams", "SPLIT_CODES", "scene_seed", "generate", "dataset_dir", "ensure_dataset", "look_at", "DEPTH_SCALE"]
 
 DEPTH_SCALE = 0.1  # mm per stored depth unit (max 6.5 m)
 COMPLETE = ".complete"
@@ -56,7 +56,7 @@ class SynthParams:
     num_objects: int = 5
     seed: int = 0
     min_visib_fract: float = 0.1  # test targets: instances at least this visible
-    version: int = 1  # bump when the generator changes what it writes
+    version: int = 2  # bump when the generator changes what it writes (1: the scenes of earlier runs, below)
 
     def __post_init__(self) -> None:
         for k in ("scenes", "views", "clip_views", "width", "height"):
@@ -65,6 +65,8 @@ class SynthParams:
         for k in ("test_scenes", "val_scenes"):
             if getattr(self, k) < 0:
                 raise ValueError(f"synth {k} must be >= 0, got {getattr(self, k)}")
+        if self.version not in (1, 2):
+            raise ValueError(f"synth version must be 1 or 2 (the generator's scene seeding), got {self.version}")
 
     def key(self) -> str:
         return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
@@ -229,6 +231,21 @@ def _write_models(root: Path, objects: list[SynthObject]) -> None:
         bop_io.save_models_info(root / sub / "models_info.json", info)
 
 
+SPLIT_CODES = {"train_pbr": 0, "test": 1, "val": 2}
+
+
+def scene_seed(params: SynthParams, split: str, scene_id: int) -> list[int]:
+    """The seed of one scene's generator. From ``version`` 2 on it is ``(seed, split, scene_id)``:
+    each split's scenes are the same whatever the size of the others, so runs with different
+    ``scenes`` are tested on the same test and val scenes. ``version=1`` keeps the earlier
+    ``(seed, index)`` over train_pbr, then test, then val, under which the test and val scenes
+    moved with the number of train scenes (it reproduces the datasets of runs before version 2)."""
+    if params.version == 1:
+        offset = {"train_pbr": 0, "test": params.scenes, "val": params.scenes + params.test_scenes}[split]
+        return [params.seed, offset + scene_id]
+    return [params.seed, SPLIT_CODES[split], scene_id]
+
+
 def generate(root: str | Path, params: SynthParams = SynthParams(), renderer: Renderer | None = None, progress: Callable[[int, int], None] | None = None) -> Path:
     """Write the dataset under ``root`` (deterministic for ``params``); returns ``root``.
 
@@ -244,15 +261,13 @@ def generate(root: str | Path, params: SynthParams = SynthParams(), renderer: Re
     total = params.scenes + params.test_scenes + params.val_scenes
     targets = []
     for s in range(total):
-        # train_pbr, then test, then val scenes: each scene's generator depends on its index
-        # only, so adding val scenes leaves the train and test scenes as they were
         if s < params.scenes:
             split, scene_id = "train_pbr", s
         elif s < params.scenes + params.test_scenes:
             split, scene_id = "test", s - params.scenes
         else:
             split, scene_id = "val", s - params.scenes - params.test_scenes
-        rng = np.random.default_rng([params.seed, s])
+        rng = np.random.default_rng(scene_seed(params, split, scene_id))
         res = render_scene(root / split / f"{scene_id:06d}", objects, params, rng, renderer)
         if split == "test":
             for im_id, infos in res["info"].items():
