@@ -237,8 +237,8 @@ def test_cli_generates_a_dataset(tmp_path):
 
 def test_the_test_and_val_scenes_do_not_depend_on_the_number_of_train_scenes(tmp_path):
     """Version 2 seeds each scene by (seed, split, scene id): runs that differ in ``scenes`` are
-    tested on the same scenes. Version 1 (the earlier seeding) numbered the scenes across the
-    splits, so its test scene 0 with 2 train scenes is the third train scene of a 3-scene set."""
+    tested on the same scenes. Version 1 (the default) numbers the scenes across the splits, so
+    its test scene 0 with 2 train scenes is the third train scene of a 3-scene set."""
     small = dict(test_scenes=1, val_scenes=1, views=2, width=48, height=36, focal=50.0, num_objects=2, seed=5)
 
     def digest(root, split, scene):
@@ -248,8 +248,8 @@ def test_the_test_and_val_scenes_do_not_depend_on_the_number_of_train_scenes(tmp
                 h.update(p.relative_to(root / split / f"{scene:06d}").as_posix().encode() + p.read_bytes())
         return h.hexdigest()
 
-    a = generate(tmp_path / "a", SynthParams(scenes=1, **small))
-    b = generate(tmp_path / "b", SynthParams(scenes=2, **small))
+    a = generate(tmp_path / "a", SynthParams(scenes=1, version=2, **small))
+    b = generate(tmp_path / "b", SynthParams(scenes=2, version=2, **small))
     assert digest(a, "test", 0) == digest(b, "test", 0) and digest(a, "val", 0) == digest(b, "val", 0)
     assert digest(a, "train_pbr", 0) == digest(b, "train_pbr", 0) and digest(b, "train_pbr", 1) != digest(b, "train_pbr", 0)
     assert digest(a, "test", 0) != digest(a, "train_pbr", 0)

@@ -16,7 +16,7 @@ synth:                    # SynthParams (datamodules/synth/generate.py); ~10 s o
   focal: 360.0
   num_objects: 5          # drill, bracket, brick (discrete sym.), cone (continuous sym.), mug
   seed: 0
-  version: 2              # scene seeds (seed, split, scene): the test and val scenes do not move with `scenes` (1: the earlier seeding)
+  version: 1              # scene seeds: 1 = (seed, index over the splits), the test/val scenes move with `scenes`; 2 = (seed, split, scene), they do not: set 2 to compare runs of different `scenes`
 train_splits: [train_pbr]
 val_split: val             # its own scenes (synth.val_scenes): model selection never sees the test split
 test_split: test

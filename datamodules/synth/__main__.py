@@ -24,7 +24,7 @@ def main(argv=None) -> None:
     p.add_argument("--objects", type=int, default=d.num_objects, help=f"number of objects, 1-6 (default {d.num_objects})")
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--version", type=int, default=d.version, choices=(1, 2),
-                   help=f"scene seeding: 2 = (seed, split, scene), the test/val scenes independent of --scenes; 1 = the earlier one (default {d.version})")
+                   help=f"scene seeding: 2 = (seed, split, scene), the test/val scenes independent of --scenes; 1 = (seed, index across the splits) (default {d.version})")
     a = p.parse_args(argv)
     params = SynthParams(scenes=a.scenes, test_scenes=a.test_scenes, val_scenes=a.val_scenes, views=a.views, clip_views=a.clip_views, width=a.size[0], height=a.size[1], focal=a.focal, num_objects=a.objects, seed=a.seed, version=a.version)
     t0 = time.time()

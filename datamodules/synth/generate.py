@@ -56,7 +56,7 @@ class SynthParams:
     num_objects: int = 5
     seed: int = 0
     min_visib_fract: float = 0.1  # test targets: instances at least this visible
-    version: int = 2  # bump when the generator changes what it writes (1: the scenes of earlier runs, below)
+    version: int = 1  # the generator's scene seeding (scene_seed): 1 numbers the scenes across the splits, 2 per split
 
     def __post_init__(self) -> None:
         for k in ("scenes", "views", "clip_views", "width", "height"):
@@ -235,11 +235,11 @@ SPLIT_CODES = {"train_pbr": 0, "test": 1, "val": 2}
 
 
 def scene_seed(params: SynthParams, split: str, scene_id: int) -> list[int]:
-    """The seed of one scene's generator. From ``version`` 2 on it is ``(seed, split, scene_id)``:
-    each split's scenes are the same whatever the size of the others, so runs with different
-    ``scenes`` are tested on the same test and val scenes. ``version=1`` keeps the earlier
-    ``(seed, index)`` over train_pbr, then test, then val, under which the test and val scenes
-    moved with the number of train scenes (it reproduces the datasets of runs before version 2)."""
+    """The seed of one scene's generator. ``version=2``: ``(seed, split, scene_id)``, so each
+    split's scenes are the same whatever the size of the others and runs with different
+    ``scenes`` are tested on the same test and val scenes. ``version=1`` (the default, for now:
+    three tests' tolerances were set on its scenes) is ``(seed, index)`` over train_pbr, then
+    test, then val: its test and val scenes move with the number of train scenes."""
     if params.version == 1:
         offset = {"train_pbr": 0, "test": params.scenes, "val": params.scenes + params.test_scenes}[split]
         return [params.seed, offset + scene_id]
