@@ -457,7 +457,7 @@ def test_profiles_size_each_data_set(profile, data):
         elif profile == "cpu_long":
             assert bb.name == "efficientnet_lite0" and "depth" not in bb
             if data == "synth":
-                assert (cfg.data.synth.scenes, cfg.trainer.max_epochs) == (64, 10)
+                assert (cfg.data.synth.scenes, cfg.trainer.max_epochs) == (128, 5)  # distinct views over repeats (README)
             else:  # no cpu_long sizing for the BOP datasets yet: only the backbone changes
                 assert cfg.data == base.data and cfg.trainer == base.trainer
         elif data == "synth":  # Table 1's first stage on synth: 12 epochs, L_p from step 60; the network as the defaults
