@@ -33,7 +33,7 @@ import numpy as np
 import torch
 
 from dgecn.geometry import symmetry_transforms
-from dgecn.metrics import MEDIAN_KEYS, RECALL_KEYS, PoseMetrics, add, adi
+from dgecn.metrics import MEDIAN_KEYS, PART_KEYS, RECALL_KEYS, PoseMetrics, add, adi
 from dgecn.metrics.bop19 import match_counts, mspd, mspd_thresholds, mssd, mssd_thresholds
 from dgecn.metrics.vsd import VSD_TAUS, VSD_THETAS, vsd
 from dgecn.objects import ObjectModel
@@ -369,6 +369,8 @@ _ROW_NAMES = {
     "ad_0.02d": "ADD(-S) 0.02d",
     "ad_0.05d": "ADD(-S) 0.05d",
     "ad_0.1d": "ADD(-S) 0.1d",
+    "ad_0.1d_rot": "ADD(-S) 0.1d, rotation alone (GT t)",
+    "ad_0.1d_trans": "ADD(-S) 0.1d, translation alone (GT R)",
     "rep_5px": "REP@5px",
     "auc_adds": "AUC ADD-S",
     "auc_ad": "AUC ADD(-S)",
@@ -392,7 +394,7 @@ def format_table(summary: dict) -> str:
     names = summary.get("names", {})
     header = ["Metric"] + [names.get(o, o) + (" (s)" if o in sym else "") for o in oids] + ["Mean"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    keys = [k for k in RECALL_KEYS if k != "n"] + [k for k in ("ar_mssd", "ar_mspd", "ar_vsd", "ar", *MEDIAN_KEYS) if k in summary["mean"]] + ["n"]
+    keys = [k for k in RECALL_KEYS if k != "n"] + [k for k in ("ar_mssd", "ar_mspd", "ar_vsd", "ar", *PART_KEYS, *MEDIAN_KEYS) if k in summary["mean"]] + ["n"]
     for key in keys:
         scale = _ROW_SCALE.get(key, 1.0)
         vals = [scale * summary["per_object"][o].get(key, float("nan")) for o in oids] + [scale * summary["mean"].get(key, float("nan"))]

@@ -310,6 +310,8 @@ def summary_line(metrics: dict) -> str:
         if row.get("re_median") is not None and row["re_median"] == row["re_median"]:  # display only: degrees and mm
             parts.append(f"median errors: rotation {math.degrees(row['re_median']):.1f} deg, translation {1000 * row['te_median']:.1f} mm "
                          f"(depth {1000 * row['tz_median']:.1f} mm)")
+        if "ad_0.1d_rot" in row:  # which half of the pose keeps ADD(-S)@0.1d down
+            parts.append(f"ADD(-S)@0.1d of the rotation alone (GT t) {row['ad_0.1d_rot']:.1f} %, of the translation alone (GT R) {row['ad_0.1d_trans']:.1f} %")
         lines.append(f"test {cond}: " + ", ".join(parts) + f" (n={row.get('n')})")
     return "\n".join(lines)
 

@@ -58,7 +58,8 @@ def test_evaluate_bop_cli_writes_metrics_and_table(tmp_path, capsys):
     assert main(["--root", str(tmp_path), "--results", str(tmp_path / "res.csv"), "--dataset", "lmo", "--out", str(tmp_path / "ev")]) == 0
     metrics = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert set(metrics) == {"per_object", "mean", "warnings"}
-    assert set(metrics["mean"]) == {"ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n", "ar_mssd", "ar_mspd", "ar", "re_median", "te_median", "tz_median"}
+    assert set(metrics["mean"]) == {"ad_0.02d", "ad_0.05d", "ad_0.1d", "rep_5px", "auc_adds", "auc_ad", "n", "ar_mssd", "ar_mspd", "ar", "re_median", "te_median", "tz_median",
+                                "ad_0.1d_rot", "ad_0.1d_trans"}
     table = (tmp_path / "ev" / "table.md").read_text()
     assert table.splitlines()[0] == "| Metric | ape | eggbox (s) | Mean |"
     assert "| ADD(-S) 0.1d | 50.0 | 50.0 | 50.0 |" in table
@@ -66,6 +67,10 @@ def test_evaluate_bop_cli_writes_metrics_and_table(tmp_path, capsys):
     # axis is no rotation error (up to the sampling of its continuous symmetry)
     assert metrics["per_object"]["1"]["te_median"] == pytest.approx(0.025) and metrics["per_object"]["10"]["re_median"] == pytest.approx(0.0, abs=0.01)
     assert "| median translation error (mm) | 25.0 |" in table and "| median rotation error (deg) | 0.0 |" in table
+    # each half alone: object 1's 5 cm is all translation (its rotation alone passes twice); the
+    # eggbox's missing estimate fails both halves
+    assert "| ADD(-S) 0.1d, rotation alone (GT t) | 100.0 | 50.0 | 75.0 |" in table
+    assert "| ADD(-S) 0.1d, translation alone (GT R) | 50.0 | 50.0 | 50.0 |" in table
     assert "eggbox (s)" in capsys.readouterr().out
 
 

@@ -198,6 +198,35 @@ def test_pose_metrics_median_rotation_and_translation_errors(K64):
     assert out["mean"]["te_median"] == pytest.approx(0.02)  # pooled over the instances with an estimate
 
 
+def test_pose_metrics_score_the_rotation_and_the_translation_each_alone(K64):
+    """``ad_0.1d_rot`` keeps the estimated R with the GT t, ``ad_0.1d_trans`` the estimated t
+    with the GT R: a pose off in depth alone fails ADD but passes the rotation's recall, a
+    pose off in rotation alone the reverse; a symmetric object's halves are scored with ADD-S."""
+    m = PoseMetrics(make_objects())
+    n = 5
+    R_gt = torch.eye(3, dtype=torch.float64).expand(n, 3, 3)
+    t_gt = torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64).expand(n, 3)
+    turned = axis_angle_to_matrix(torch.tensor([0.0, 1.0, 0.0], dtype=torch.float64))  # 57 deg: ADD ~ 0.05 m > 0.017
+    R_pred = torch.stack((R_gt[0], turned, turned, turned, R_gt[0]))
+    deep = torch.tensor([0.0, 0.0, 0.03], dtype=torch.float64)  # 30 mm in depth > 0.1 d of both objects
+    t_pred = torch.stack((t_gt[0] + deep, t_gt[0], t_gt[0] + deep, t_gt[0], t_gt[0] + deep))
+    ids = torch.tensor([1, 1, 1, 2, 2])
+    m.update(ids, R_pred, t_pred, R_gt, t_gt, K64.expand(n, 3, 3))
+    out = m.compute()
+    box, ring = out["per_object"]["1"], out["per_object"]["2"]
+    assert box["ad_0.1d"] == 0.0  # every box pose fails: in depth, in rotation, in both
+    assert box["ad_0.1d_rot"] == pytest.approx(100 / 3) and box["ad_0.1d_trans"] == pytest.approx(100 / 3)
+    # the ring (in z = 0, symmetric about z) tilted 57 deg about y: ADD-S fails it, the GT R passes
+    assert ring["ad_0.1d_rot"] == pytest.approx(50.0)
+    assert ring["ad_0.1d_trans"] == pytest.approx(50.0)  # the 30 mm fails, the GT t passes
+    assert out["mean"]["ad_0.1d_rot"] == pytest.approx((100 / 3 + 50.0) / 2)
+    # a missing estimate fails both
+    m.reset()
+    m.update(ids[:1], R_gt[:1], t_gt[:1], R_gt[:1], t_gt[:1], K64[None], torch.tensor([False]))
+    row = m.compute()["per_object"]["1"]
+    assert row["ad_0.1d_rot"] == 0.0 and row["ad_0.1d_trans"] == 0.0
+
+
 def _ddp_worker(rank: int, world: int, init_file: str, out_file: str) -> None:
     dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=world)
     m = PoseMetrics(make_objects())
@@ -246,3 +275,14 @@ def test_proj_sym_chunking_gives_the_same_result(K64):
     assert torch.allclose(full, tiny)
     plain = proj(R_pred, t, R_gt, t, K64.expand(5, 3, 3), pts)
     assert (full <= plain + 1e-12).all()
+
+
+def test_summary_line_shows_the_recalls_the_medians_and_each_half_alone():
+    from dgecn.run import summary_line
+
+    row = {"split": "test", "add_recall_0.1d": 12.5, "rep_recall_5px": 3.0, "add_mean": 0.0712, "re_median": math.radians(40.0),
+           "te_median": 0.031, "tz_median": 0.029, "ad_0.1d_rot": 20.0, "ad_0.1d_trans": 35.5, "n": 8}
+    line = summary_line({"per_condition": [row]})
+    assert line.startswith("test split=test: ADD(-S)@0.1d 12.5 %, REP@5px 3.0 %, mean ADD 71.2 mm")
+    assert "rotation 40.0 deg, translation 31.0 mm (depth 29.0 mm)" in line
+    assert "rotation alone (GT t) 20.0 %, of the translation alone (GT R) 35.5 %" in line and line.endswith("(n=8)")

@@ -2,10 +2,12 @@
 
 from .functional import (
     MEDIAN_KEYS,
+    PART_KEYS,
     RECALL_KEYS,
     PointIndex,
     add,
     add_median_errors,
+    add_part_recalls,
     adi,
     auc_thresholds,
     auc_vocap,
@@ -18,11 +20,13 @@ from .pose_metrics import PoseMetrics
 
 __all__ = [
     "MEDIAN_KEYS",
+    "PART_KEYS",
     "RECALL_KEYS",
     "PointIndex",
     "PoseMetrics",
     "add",
     "add_median_errors",
+    "add_part_recalls",
     "adi",
     "auc_thresholds",
     "auc_vocap",

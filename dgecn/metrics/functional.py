@@ -26,6 +26,8 @@ __all__ = [
     "rotation_error",
     "add_median_errors",
     "MEDIAN_KEYS",
+    "PART_KEYS",
+    "add_part_recalls",
 ]
 
 
@@ -309,6 +311,31 @@ def summarize_pose_errors(
             vals = [v[k] for v in per_object.values()]
             mean[k] = int(sum(vals)) if k == "n" else sum(vals) / len(vals)
     return {"per_object": per_object, "mean": mean}
+
+
+#: ADD(-S)@0.1d of each half of the pose alone: ``ad_0.1d_rot`` scores the estimated rotation
+#: with the GT translation, ``ad_0.1d_trans`` the estimated translation with the GT rotation
+PART_KEYS = ("ad_0.1d_rot", "ad_0.1d_trans")
+
+
+def add_part_recalls(summary: dict, obj_ids: torch.Tensor, errors: Mapping[str, torch.Tensor], diameters: Mapping[int, float]) -> None:
+    """Add the recalls at 0.1 d of the errors in ``errors`` (``PART_KEYS`` -> ``(N,)`` ADD(-S) in
+    metres of a pose with one half replaced by the GT, ``inf`` = no estimate) to ``summary``'s
+    objects and, as the mean over objects (as ``ad_0.1d``), to its ``mean``.
+
+    They split ``ad_0.1d`` into what the rotation and the translation each allow: a method
+    whose ``ad_0.1d_trans`` is low fails on its translation (usually its depth) whatever its
+    rotation, one whose ``ad_0.1d_rot`` is low on its rotation. Both are upper bounds of
+    ``ad_0.1d`` only roughly (an error of one half can partly cancel one of the other).
+    """
+    ids = obj_ids.detach().long().cpu()
+    for key, e in errors.items():
+        e = torch.nan_to_num(e.detach().double().cpu(), nan=float("inf"))
+        for oid, row in summary["per_object"].items():
+            m = ids == int(oid)
+            row[key] = 100.0 * float((e[m] < 0.1 * float(diameters[int(oid)])).double().mean())
+        if summary["mean"]:
+            summary["mean"][key] = sum(r[key] for r in summary["per_object"].values()) / len(summary["per_object"])
 
 
 def add_median_errors(summary: dict, obj_ids: torch.Tensor, errors: Mapping[str, torch.Tensor]) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
+from functools import partial
 
 import torch
 from torchmetrics import Metric
@@ -10,7 +11,7 @@ from torchmetrics.utilities import dim_zero_cat
 
 from ..objects import ObjectModel
 from .bop19 import mspd, mspd_thresholds, mssd, mssd_thresholds, recall_at
-from .functional import PointIndex, add, add_median_errors, adi, proj, proj_sym, rotation_error, summarize_pose_errors
+from .functional import PointIndex, add, add_median_errors, add_part_recalls, adi, proj, proj_sym, rotation_error, summarize_pose_errors
 
 __all__ = ["PoseMetrics"]
 
@@ -31,7 +32,10 @@ class PoseMetrics(Metric):
     in ``mean`` they pool the instances of all objects, as BOP scores a dataset. The medians of
     the rotation error (``re_median``, radians, over the object's symmetries), the translation
     error (``te_median``, metres) and its depth part (``tz_median``) over the instances with an
-    estimate are added likewise (``add_median_errors``; pooled in ``mean``). Each row is its
+    estimate are added likewise (``add_median_errors``; pooled in ``mean``), and so are
+    ``ad_0.1d_rot`` / ``ad_0.1d_trans``, ADD(-S)@0.1d of the estimated rotation with the GT
+    translation and of the estimated translation with the GT rotation (``add_part_recalls``:
+    which half of the pose keeps the recall down). Each row is its
     own match here (one estimate per GT instance); ``evaluate_bop`` does BOP's greedy matching.
 
     Args:
@@ -43,7 +47,7 @@ class PoseMetrics(Metric):
 
     full_state_update = False
     #: the per-instance states (``errors()``' keys)
-    STATES = ("obj_id", "err_add", "err_adi", "err_ad", "err_rep", "err_mssd", "err_mspd", "err_re", "err_te", "err_tz")
+    STATES = ("obj_id", "err_add", "err_adi", "err_ad", "err_rep", "err_mssd", "err_mspd", "err_re", "err_te", "err_tz", "err_ad_rot", "err_ad_trans")
 
     def __init__(
         self, objects: Mapping[int, ObjectModel], auc_max_threshold: float = 0.1, image_width: float = 640.0, bop19: bool = True, **kwargs
@@ -73,7 +77,7 @@ class PoseMetrics(Metric):
         if valid is None:
             valid = torch.ones(B, dtype=torch.bool, device=obj_id.device)
         e_add = torch.full((B,), float("inf"), dtype=torch.float64, device=obj_id.device)
-        e_adi, e_ad, e_rep, e_mssd, e_mspd, e_re, e_te, e_tz = (e_add.clone() for _ in range(8))
+        e_adi, e_ad, e_rep, e_mssd, e_mspd, e_re, e_te, e_tz, e_rot, e_trans = (e_add.clone() for _ in range(10))
         for oid in obj_id.unique().tolist():
             if oid not in self.objects:
                 raise KeyError(f"PoseMetrics: object id {oid} is not among the known objects {sorted(self.objects)}")
@@ -86,6 +90,9 @@ class PoseMetrics(Metric):
             e_add[m] = add(*args, pts)
             e_adi[m] = adi(*args, pts, index=self.point_index(oid) if pts.device.type == "cpu" else None)
             e_ad[m] = e_adi[m] if o.symmetric else e_add[m]
+            ad = partial(adi, index=self.point_index(oid) if pts.device.type == "cpu" else None) if o.symmetric else add
+            e_rot[m] = ad(args[0], args[3], args[2], args[3], pts)  # the estimated R, the GT t
+            e_trans[m] = ad(args[2], args[1], args[2], args[3], pts)  # the GT R, the estimated t
             e_re[m] = rotation_error(args[0], args[2], o.sym_R.to(pts) if o.symmetric else None)
             e_te[m] = (args[1] - args[3]).norm(dim=-1)
             e_tz[m] = (args[1][:, 2] - args[3][:, 2]).abs()
@@ -107,6 +114,8 @@ class PoseMetrics(Metric):
         self.err_re.append(e_re)
         self.err_te.append(e_te)
         self.err_tz.append(e_tz)
+        self.err_ad_rot.append(e_rot)
+        self.err_ad_trans.append(e_trans)
 
     def point_index(self, obj_id: int) -> PointIndex:
         """The KD-tree of an object's model points (built on first use, then reused)."""
@@ -141,6 +150,8 @@ class PoseMetrics(Metric):
         if self.bop19:
             add_average_recalls(out, e["obj_id"], e["err_mssd"], e["err_mspd"], self.objects, self.image_width)
         add_median_errors(out, e["obj_id"], {"re_median": e["err_re"], "te_median": e["err_te"], "tz_median": e["err_tz"]})
+        diameters = {k: o.diameter for k, o in self.objects.items()}
+        add_part_recalls(out, e["obj_id"], {"ad_0.1d_rot": e["err_ad_rot"], "ad_0.1d_trans": e["err_ad_trans"]}, diameters)
         finite = torch.isfinite(e["err_add"])
         out["add_mean"] = float(e["err_add"][finite].mean()) if finite.any() else float("nan")
         out["n_invalid"] = int((~finite).sum())

@@ -23,7 +23,7 @@ from lightning.pytorch.trainer.states import TrainerFn
 from torch import nn
 
 from ..losses import point_matching_loss
-from ..metrics import MEDIAN_KEYS, PoseMetrics
+from ..metrics import MEDIAN_KEYS, PART_KEYS, PoseMetrics
 from ..objects import ObjectModel, ObjectTable
 from ..pnp.base import PoseEstimate
 
@@ -275,7 +275,7 @@ class PoseModule(LightningModule, abc.ABC):
             self.val_history.append({"epoch": int(self.current_epoch), "step": int(self.global_step), "add_mean": float(m["add_mean"]),
                                      **{k: float(v) for k, v in m["mean"].items()}})
         self.log("val/rep_recall_5px", m["mean"]["rep_5px"])
-        for k in MEDIAN_KEYS:  # rotation (radians) / translation / depth (metres) errors: which part is off
+        for k in (*MEDIAN_KEYS, *PART_KEYS):  # rotation (radians) / translation / depth (metres) errors, and the recall each half allows: which part is off
             if k in m["mean"] and m["mean"][k] == m["mean"][k]:
                 self.log(f"val/{k}", m["mean"][k])
         if self._fit_start is not None:  # for curves against wall time
@@ -332,7 +332,7 @@ class PoseModule(LightningModule, abc.ABC):
                 "add_mean": m["add_mean"],
                 "add_recall_0.1d": m["mean"]["ad_0.1d"],
                 "rep_recall_5px": m["mean"]["rep_5px"],
-                **{k: m["mean"][k] for k in ("auc_adds", "auc_ad", "ar_mssd", "ar_mspd", "ar", *MEDIAN_KEYS) if k in m["mean"]},
+                **{k: m["mean"][k] for k in ("auc_adds", "auc_ad", "ar_mssd", "ar_mspd", "ar", *MEDIAN_KEYS, *PART_KEYS) if k in m["mean"]},
                 "n": m["mean"]["n"],
                 "n_invalid": m["n_invalid"],
                 "per_object": {self._label(k): v for k, v in m["per_object"].items()},
