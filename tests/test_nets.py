@@ -37,6 +37,17 @@ def test_resnet_features_strides_and_width():
         ResNet(18, width=0)
 
 
+def test_resnet_in_channels_last_gives_the_same_features():
+    torch.manual_seed(0)
+    a = ResNet(18, width=0.25).eval()
+    b = ResNet(18, width=0.25, channels_last=True).eval()
+    b.load_state_dict(a.state_dict())
+    x = torch.randn(2, 3, 64, 96)
+    assert b.conv1.weight.is_contiguous(memory_format=torch.channels_last)
+    for fa, fb in zip(a(x), b(x)):
+        assert torch.allclose(fa, fb, atol=1e-4, rtol=1e-4)
+
+
 def test_loading_a_torchvision_state_dict_is_strict_and_names_the_keys():
     torch.manual_seed(0)
     src = ResNet(18)
@@ -107,7 +118,7 @@ def test_efficientnet_lite0_loads_the_packaged_imagenet_weights_strictly(tmp_pat
     from dgecn.nets import EfficientNetLite0, build_backbone
     from dgecn.run import load_backbone_weights, packaged_weights_path
 
-    path = packaged_weights_path("efficientnet_lite0")  # installed by the [dev] / [pretrained] extra
+    path = packaged_weights_path("efficientnet_lite0")  # installed with the package (a core dependency)
     state = torch.load(path, map_location="cpu", weights_only=True)
     ext = SimpleNamespace(backbone=EfficientNetLite0(), backbone_weights="package", backbone_name="efficientnet_lite0")
     load_backbone_weights(SimpleNamespace(extractor=ext))

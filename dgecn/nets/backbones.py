@@ -20,9 +20,9 @@ BACKBONES = ("resnet", "efficientnet_lite0")
 
 
 def build_backbone(name: str = "resnet", **kwargs: Any) -> nn.Module:
-    """``resnet`` takes ``depth`` and ``width``; ``efficientnet_lite0`` takes no size arguments
-    (its pretrained weights fix them; ``extractor/backbone=efficientnet_lite0`` has none), only
-    ``channels_last``."""
+    """``resnet`` takes ``depth``, ``width`` and ``channels_last``; ``efficientnet_lite0`` takes no
+    size arguments (its pretrained weights fix them; ``extractor/backbone=efficientnet_lite0``
+    has none), only ``channels_last``."""
     if name == "resnet":
         return ResNet(**kwargs)
     if name == "efficientnet_lite0":

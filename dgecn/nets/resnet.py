@@ -112,6 +112,7 @@ class ResNet(nn.Module):
     Args:
         depth: 18, 34 or 50.
         width: channel multiplier (1 = torchvision's sizes).
+        channels_last: run in the NHWC memory format (the same values).
 
     Attributes:
         channels: the four stages' output channels; strides: ``(4, 8, 16, 32)``.
@@ -119,7 +120,7 @@ class ResNet(nn.Module):
 
     strides = (4, 8, 16, 32)
 
-    def __init__(self, depth: int = 18, width: float = 1.0) -> None:
+    def __init__(self, depth: int = 18, width: float = 1.0, channels_last: bool = False) -> None:
         super().__init__()
         if depth not in RESNET_LAYERS:
             raise ValueError(f"extractor.backbone.depth must be one of {sorted(RESNET_LAYERS)}, got {depth}")
@@ -148,8 +149,13 @@ class ResNet(nn.Module):
             elif isinstance(m, nn.BatchNorm2d):
                 nn.init.ones_(m.weight)
                 nn.init.zeros_(m.bias)
+        self.channels_last = bool(channels_last)
+        if self.channels_last:
+            self.to(memory_format=torch.channels_last)
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
+        if self.channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
         x = self.maxpool(self.relu(self.bn1(self.conv1(x))))
         feats = []
         for i in range(1, 5):
