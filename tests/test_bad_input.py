@@ -198,6 +198,6 @@ def test_a_head_that_cannot_read_the_extractor_fails_at_build_time_naming_both(d
     from hydra.utils import instantiate
 
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        cfg = compose("train", overrides=[f"extractor={extractor}", *pnp, "extractor.backbone.width=0.25", "paths.output_dir=unused"])
+        cfg = compose("train", overrides=[f"extractor={extractor}", *pnp, "extractor/backbone=resnet", "extractor.backbone.width=0.25", "paths.output_dir=unused"])
     with pytest.raises(ValueError, match=message):
         instantiate(cfg.model, _partial_=True)(objects=dm.objects)

@@ -261,13 +261,13 @@ def test_inference_benchmark_counts_images_and_rois(root, tmp_path):
 
     out = tmp_path / "inf.json"
     r = main(["--batches", "1", "--pnp", "ransac_epnp", "--json", str(out), f"data.root={root}", "data.batch_size=2",
-              "model.test_instances=gt", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16"])
+              "model.test_instances=gt", "extractor/backbone=resnet", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16"])
     # 3 test images at batch 2: the warm-up batch holds 2, the timed one 1
     assert r["images"] == 1 and r["rois"] >= 1 and r["rois_per_s"] == pytest.approx(r["rois"] / r["seconds"])
     assert json.loads(out.read_text())["threads"] == torch.get_num_threads()
 
 
-SMALL_OVERRIDES = ["data.batch_size=2", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
+SMALL_OVERRIDES = ["data.batch_size=2", "extractor/backbone=resnet", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
                    "extractor.fpn_channels=16", "extractor.fuse_channels=16", "extractor.depth_channels=8"]
 
 

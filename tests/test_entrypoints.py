@@ -122,7 +122,7 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=dgecn", f"extractor={extractor}", f"pnp={pnp}", "debug=fdr",
                                           "logger=csv", "trainer=cpu", f"paths.output_dir={tmp_path}", "data.batch_size=2",
-                                          "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
+                                          "extractor/backbone=resnet", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
                                           "model.pose_from_step=0", *(["pnp.in_channels=69"] if (extractor, pnp) == ("gdrnet", "patch") else []),
                                           # untrained decoders disagree everywhere: keep every pixel so the depth is scored
                                           "extractor.depth.drn=off"])
@@ -226,7 +226,7 @@ def test_ddp_test_metrics_of_dgecn_equal_a_single_process_run(tmp_path_factory, 
     root = tiny_synth_root(tmp_path_factory)
     # 6 train_pbr images split 3 / 3 (an even split: DistributedSampler would repeat an image otherwise)
     common = ["model=dgecn", f"data.root={root}", "data.batch_size=1", "data.test_split=train_pbr", "data.targets=null", "train=false",
-              "model.test_instances=gt", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
+              "model.test_instances=gt", "extractor/backbone=resnet", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
               # every RoI cell counts as the object's, so the untrained network still gives (wrong but finite) poses
               "extractor.mask_threshold=0.0", "logger=csv", "callbacks.rich_progress_bar=null"]
     one = run_cli("train.py", *common, "trainer=cpu", f"hydra.run.dir={tmp_path / 'one'}")
@@ -406,7 +406,7 @@ def test_predict_writes_poses_overlays_and_a_bop_csv_and_reports_bad_images(tmp_
     run = tmp_path / "run"
     p = run_cli("train.py", f"data.root={root}", "data=synth", "model=dgecn", "extractor=dgecn", "pnp=cluster", "logger=csv", "trainer=cpu",
                 "trainer.max_epochs=1", "+trainer.limit_train_batches=2", "+trainer.limit_val_batches=1", "test=false", "data.batch_size=2",
-                "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16", "callbacks.rich_progress_bar=null",
+                "extractor/backbone=resnet", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16", "callbacks.rich_progress_bar=null",
                 f"hydra.run.dir={run}")
     assert p.returncode == 0, p.stderr[-3000:]
     ckpt = run / "checkpoints" / "last.ckpt"
@@ -443,10 +443,6 @@ def test_profiles_size_each_data_set(profile, data):
     image = data in ("synth", "lmo", "ycbv")
     parts = [] if image else ["model=pnp_stage", "extractor=simulated"]
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
-        if profile == "cpu_long" and not image:  # Lite0 is an image backbone: a clear composition error
-            with pytest.raises(Exception, match=r"Could not override 'extractor/backbone'"):
-                compose("train", overrides=[f"data={data}", *parts, f"profile={profile}", "paths.output_dir=unused"])
-            return
         cfg = compose("train", overrides=[f"data={data}", *parts, f"profile={profile}", "paths.output_dir=unused"])
         base = compose("train", overrides=[f"data={data}", *parts, "paths.output_dir=unused"])
     if image:
@@ -455,16 +451,19 @@ def test_profiles_size_each_data_set(profile, data):
             assert (bb.depth, bb.width, cfg.extractor.roi_size, cfg.extractor.out_size) == (50, 1.0, 256, 64)
             assert cfg.trainer.max_epochs == (200 if data == "synth" else 40) and cfg.trainer.accelerator == "gpu"
         elif profile == "cpu_long":
-            assert bb.name == "efficientnet_lite0" and "depth" not in bb
+            assert bb.name == "efficientnet_lite0" and "depth" not in bb and cfg.extractor == base.extractor  # the default's backbone
             if data == "synth":
                 assert (cfg.data.synth.scenes, cfg.trainer.max_epochs) == (128, 5)  # distinct views over repeats (README)
-            else:  # no cpu_long sizing for the BOP datasets yet: only the backbone changes
-                assert cfg.data == base.data and cfg.trainer == base.trainer
-        elif data == "synth":  # Table 1's first stage on synth: 12 epochs, L_p from step 60; the network as the defaults
+            else:  # no cpu_long sizing for the BOP datasets yet
+                assert cfg == base
+        elif data == "synth":  # Table 1's first stage on synth: 12 epochs, L_p from step 60, on the 16 version-1 scenes it was measured on
             assert (cfg.trainer.max_epochs, cfg.model.pose_from_step) == (12, 60)
-            assert cfg.extractor == base.extractor and cfg.data == base.data
+            assert (cfg.data.synth.scenes, cfg.data.synth.version) == (16, 1) and (base.data.synth.scenes, base.data.synth.version) == (96, 2)
+            assert cfg.extractor == base.extractor
         else:  # the defaults are the CPU sizes
             assert cfg == base
+    elif profile == "cpu_long":  # no cpu_long sizing for the sphere: the defaults
+        assert cfg == base
     else:
         assert (cfg.data.num_train, cfg.trainer.max_epochs) == ((16000, 2) if profile == "cpu" else (20000, 200))
 

@@ -5,8 +5,8 @@ _target_: datamodules.bop.BOPDataModule
 dataset: synth
 root: null
 cache_dir: ${paths.data_dir}
-synth:                    # SynthParams (datamodules/synth/generate.py); ~10 s on 2 CPU cores with EGL
-  scenes: 16              # train_pbr scenes
+synth:                    # SynthParams (datamodules/synth/generate.py); ~90 s on 2 CPU cores with EGL
+  scenes: 96              # train_pbr scenes (768 images): python train.py's 4 epochs of them fit in 30 min (distinct views beat repeats)
   test_scenes: 3
   val_scenes: 2
   views: 8                # static-scene camera views (neighbour views for the photometric loss) ...
@@ -16,7 +16,7 @@ synth:                    # SynthParams (datamodules/synth/generate.py); ~10 s o
   focal: 360.0
   num_objects: 5          # drill, bracket, brick (discrete sym.), cone (continuous sym.), mug
   seed: 0
-  version: 1              # scene seeds: 1 = (seed, index over the splits), the test/val scenes move with `scenes`; 2 = (seed, split, scene), they do not: set 2 to compare runs of different `scenes`
+  version: 2              # scene seeds: 2 = (seed, split, scene): the test/val scenes are the same whatever `scenes` is; 1 = the old (seed, index over the splits), for runs measured before
 train_splits: [train_pbr]
 val_split: val             # its own scenes (synth.val_scenes): model selection never sees the test split
 test_split: test

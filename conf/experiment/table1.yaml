@@ -14,7 +14,7 @@ defaults:
   - override /model: dgecn
 task_name: table1
 # where experiment=table1_extractors put the rows' extractors (its hydra.sweep.dir)
-table1_extractors_dir: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${hydra:runtime.choices.extractor/backbone}-s${seed}
+table1_extractors_dir: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${extractor.backbone.name}-s${seed}
 callbacks:
   pose_images: null
   dgecn_images: null

@@ -13,7 +13,7 @@ callbacks:
   dgecn_images: null
 hydra:
   sweep:
-    dir: ${paths.log_dir}/table1_extractors/${hydra.runtime.choices.data}-${hydra.runtime.choices.profile}-${hydra.runtime.choices.extractor/backbone}-s${seed}
+    dir: ${paths.log_dir}/table1_extractors/${hydra.runtime.choices.data}-${hydra.runtime.choices.profile}-${extractor.backbone.name}-s${seed}
     subdir: ${hydra:runtime.choices.extractor}
   sweeper:
     params:

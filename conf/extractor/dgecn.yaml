@@ -2,7 +2,9 @@
 # the DRN, KFA, dense fusion, per-cell keypoint offsets + confidences -> top-M hypotheses.
 # A partial: the model builds it for the dataset's objects.
 defaults:
-  - backbone: resnet       # extractor/backbone=resnet|efficientnet_lite0
+  - backbone: efficientnet_lite0   # extractor/backbone=efficientnet_lite0|resnet: ImageNet-pretrained Lite0 (its weights are in
+                                   # a PyPI wheel, a core dependency); at the same 30 min on synth it scores 8.3 % ADD(-S)@0.1d where
+                                   # the from-scratch ResNet-18 at width 0.5 scores 2.9 % (README). ResNet for the paper's ResNet-50.
   - _self_
 
 _target_: dgecn.extractors.DGECNExtractor

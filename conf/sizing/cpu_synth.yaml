@@ -1,10 +1,14 @@
 # @package _global_
-# profile=cpu on the built-in synth data, 2 CPU cores: 12 epochs of the default 128 training
-# images (192 steps; ~7-11 min per extractor with Lite0), L_p from step 60. This is Table 1's
+# profile=cpu on the built-in synth data, 2 CPU cores: 12 epochs of 128 training images (16
+# scenes of version 1; 192 steps; ~7-11 min per extractor with Lite0), L_p from step 60. This is Table 1's
 # first stage (each extractor on its own losses); the tables' other stages have their own sizes
-# in conf/experiment_sizing/{table1,table4}_cpu_synth.yaml. Meant with
-# extractor/backbone=efficientnet_lite0 (ImageNet-pretrained, the [pretrained] extra): at equal
-# wall time its keypoints are 2x closer than the from-scratch ResNet's (issue 9's note).
+# in conf/experiment_sizing/{table1,table4}_cpu_synth.yaml. With the default Lite0 backbone
+# (ImageNet-pretrained): at equal wall time its keypoints are 2x closer than the from-scratch
+# ResNet's (issue 9's note).
+data:
+  synth:                 # the 16 scenes (128 images) of version 1 the tables were measured on
+    scenes: 16
+    version: 1
 trainer:
   max_epochs: 12
 model:

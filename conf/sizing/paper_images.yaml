@@ -4,10 +4,15 @@
 # extractor.backbone.weights at a local torchvision resnet50 file for ImageNet weights), 256-px
 # zoom-in RoIs with 64 x 64 correspondence grids (GDR-Net's sizes, which DGECN follows), wider
 # fusion. The paper gives no schedule; the lr is GDR-Net's order for fine-tuning a ResNet-50.
+# The ResNet's every field is set here, so it replaces the default Lite0 (a group override is
+# not allowed in a sizing file).
 extractor:
   backbone:
+    name: resnet
     depth: 50
     width: 1.0
+    weights: null           # a local torchvision resnet50 file for ImageNet weights
+    channels_last: false
   fpn_channels: 128
   roi_size: 256
   out_size: 64

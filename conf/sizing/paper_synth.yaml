@@ -4,5 +4,8 @@
 defaults:
   - paper_images
 
+data:
+  synth:
+    scenes: 16
 trainer:
   max_epochs: 200

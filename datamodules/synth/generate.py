@@ -45,7 +45,7 @@ COMPLETE = ".complete"
 class SynthParams:
     """Everything that determines the generated dataset (and so its cache key)."""
 
-    scenes: int = 16  # train_pbr scenes
+    scenes: int = 96  # train_pbr scenes
     test_scenes: int = 3
     val_scenes: int = 2  # the "val" split: model selection never sees the test scenes
     views: int = 8  # camera views per scene
@@ -56,7 +56,7 @@ class SynthParams:
     num_objects: int = 5
     seed: int = 0
     min_visib_fract: float = 0.1  # test targets: instances at least this visible
-    version: int = 1  # the generator's scene seeding (scene_seed): 1 numbers the scenes across the splits, 2 per split
+    version: int = 2  # the generator's scene seeding (scene_seed): 2 per split, 1 (the old) numbers the scenes across the splits
 
     def __post_init__(self) -> None:
         for k in ("scenes", "views", "clip_views", "width", "height"):
@@ -237,9 +237,10 @@ SPLIT_CODES = {"train_pbr": 0, "test": 1, "val": 2}
 def scene_seed(params: SynthParams, split: str, scene_id: int) -> list[int]:
     """The seed of one scene's generator. ``version=2``: ``(seed, split, scene_id)``, so each
     split's scenes are the same whatever the size of the others and runs with different
-    ``scenes`` are tested on the same test and val scenes. ``version=1`` (the default, for now:
-    three tests' tolerances were set on its scenes) is ``(seed, index)`` over train_pbr, then
-    test, then val: its test and val scenes move with the number of train scenes."""
+    ``scenes`` are tested on the same test and val scenes (the default). ``version=1``, the
+    old seeding (the runs measured before it, the tests' tiny dataset), is ``(seed, index)``
+    over train_pbr, then test, then val: its test and val scenes move with the number of
+    train scenes."""
     if params.version == 1:
         offset = {"train_pbr": 0, "test": params.scenes, "val": params.scenes + params.test_scenes}[split]
         return [params.seed, offset + scene_id]
