@@ -256,6 +256,29 @@ def test_dgecn_module_losses_and_an_image_with_nothing_found(dm, batch):
         DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, lambdas={"photo": 1.0})
 
 
+@pytest.mark.parametrize("grad_x2d", [True, False])
+def test_pose_grad_x2d_decides_whether_l_p_moves_the_keypoints(dm, batch, grad_x2d):
+    """model.pose_grad_x2d=false hands the head detached 2D hypotheses: L_p no longer reaches the
+    keypoint offsets, and still trains the network through the hypotheses' other inputs."""
+    torch.manual_seed(0)
+    model = DGECN(lambda objects: DGECNExtractor(objects, **SMALL), DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,)),
+                  dm.objects, lambdas={"depth": 0.0, "seg": 0.0, "kp": 0.0, "pose": 1.0}, pose_from_step=0, pose_grad_x2d=grad_x2d)
+    seen = {}
+    forward = model.head.forward
+
+    def recording_forward(corr):
+        seen["x2d"] = corr.x2d
+        return forward(corr)
+
+    model.head.forward = recording_forward
+    terms = model.training_losses(batch)
+    assert seen["x2d"].requires_grad == grad_x2d
+    g_x2d = torch.autograd.grad(terms["loss"], seen["x2d"], allow_unused=True, retain_graph=True)[0] if grad_x2d else None
+    assert (g_x2d is not None and g_x2d.abs().sum() > 0) == grad_x2d
+    terms["loss"].backward()
+    assert model.extractor.backbone.conv1.weight.grad.abs().sum() > 0  # L_p reaches the network either way
+
+
 def test_inference_benchmark_counts_images_and_rois(root, tmp_path):
     from dgecn.benchmarks.inference import main
 

@@ -12,6 +12,7 @@ lambdas:
   kp: 0.1
   pose: 1.0
 pose_from_step: 200
+pose_grad_x2d: true        # L_p's gradient reaches the hypotheses' 2D positions (the keypoints); false: they learn from L_k alone
 test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) | file (data.detections)
 loss_num_points: 500
 init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import logging
 from collections.abc import Callable, Mapping
 
@@ -51,6 +53,10 @@ class DGECN(PoseModule):
         pose_from_step: L_p is added from this training step on (the head first sees
             correspondences that have started to make sense).
         test_instances: ``pred``, ``gt`` or ``file``.
+        pose_grad_x2d: L_p's gradient reaches the sparse hypotheses' 2D positions, so the keypoint
+            head learns from L_p as from L_k (the paper's end to end). ``False`` detaches them:
+            L_p trains the head and, through the hypotheses' features (their confidences),
+            the network; the keypoints' positions learn from L_k alone.
         **base: ``PoseModule`` arguments.
     """
 
@@ -62,6 +68,7 @@ class DGECN(PoseModule):
         lambdas: Mapping[str, float] | None = None,
         pose_from_step: int = 0,
         test_instances: str = "pred",
+        pose_grad_x2d: bool = True,
         **base,
     ) -> None:
         super().__init__(objects, **base)
@@ -83,6 +90,7 @@ class DGECN(PoseModule):
         if test_instances not in ("pred", "gt", "file"):
             raise ValueError(f"model.test_instances must be pred, gt or file, got {test_instances!r}")
         self.test_instances, self.pose_from_step = test_instances, int(pose_from_step)
+        self.pose_grad_x2d = bool(pose_grad_x2d)
         self.freeze(self.freeze_names)
 
     @property
@@ -125,7 +133,10 @@ class DGECN(PoseModule):
         if "loss_depth" in terms:
             loss = loss + lam["depth"] * terms["loss_depth"]
         if lam["pose"] > 0 and self.global_step >= self.pose_from_step:
-            est = self.head(self.extractor.correspondences(out, batch))
+            corr = self.extractor.correspondences(out, batch)
+            if not self.pose_grad_x2d:
+                corr = dataclasses.replace(corr, x2d=corr.x2d.detach())
+            est = self.head(corr)
             terms["loss_pose"] = self.pose_loss(est, pose_targets(batch))
             loss = loss + lam["pose"] * terms["loss_pose"]
         terms["loss"] = loss
