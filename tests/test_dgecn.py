@@ -337,6 +337,47 @@ def test_keypoint_generalisation_benchmark_fits_a_fixed_batch(root, tmp_path):
         main(["--terms", "photo", f"data.root={root}"])
 
 
+def test_lr_scales_and_bn_eval(dm, batch):
+    """model.lr_scales: each part's LR is the optimiser's times its factor (the longest matching name
+    wins) and the warm-up schedule scales the groups alike; model.bn_eval: that part's BatchNorm
+    normalises with its running statistics in training and does not update them; unknown parts are named."""
+    from functools import partial
+
+    from omegaconf import OmegaConf
+
+    from dgecn.modules.schedules import warmup_cosine
+
+    small = lambda objects: DGECNExtractor(objects, **SMALL)  # noqa: E731
+    head = DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,))
+    model = DGECN(small, head, dm.objects, optimizer=partial(torch.optim.AdamW, lr=1e-3),
+                  lr_scales={"extractor": 0.5, "extractor.backbone": 0.1}, bn_eval=["extractor.backbone"])
+    opt = model.configure_optimizers()
+    lr_of = {id(p): g["lr"] for g in opt.param_groups for p in g["params"]}
+    assert lr_of[id(model.extractor.backbone.conv1.weight)] == pytest.approx(1e-4)
+    assert lr_of[id(model.extractor.seg_head.net[-1].weight)] == pytest.approx(5e-4)
+    assert lr_of[id(next(model.head.parameters()))] == pytest.approx(1e-3)
+    assert len(lr_of) == sum(p.requires_grad for p in model.parameters()) and all("lr_scale" not in g for g in opt.param_groups)
+    sched = warmup_cosine(opt, total_steps=100, warmup=0.1)
+    assert sorted(g["lr"] for g in opt.param_groups) == pytest.approx([1e-5, 5e-5, 1e-4])  # step 1 of 10 of the warm-up, each group
+    del sched
+    model.train()
+    bn = model.extractor.backbone.bn1
+    assert not bn.training and model.extractor.fpn.smooth[1].training and model.extractor.backbone.training
+    before = bn.running_mean.clone()
+    model.extractor(batch)
+    assert torch.equal(bn.running_mean, before)  # kept, while the FPN's BatchNorm (training) moves
+    with pytest.raises(ValueError, match="model.lr_scales: no part 'extractor.nope'"):
+        DGECN(small, head, dm.objects, lr_scales={"extractor.nope": 0.1})
+    with pytest.raises(ValueError, match="model.bn_eval: no part 'backbone'"):
+        DGECN(small, head, dm.objects, bn_eval=["backbone"])
+    with pytest.raises(ValueError, match="model.lr_scales: factors must be >= 0"):
+        DGECN(small, head, dm.objects, lr_scales={"extractor": -1.0})
+    with pytest.raises(ValueError, match="model.lr_scales.extractor.backbone: expected a number"):
+        DGECN(small, head, dm.objects, lr_scales={"extractor": {"backbone": "slow"}})
+    nested = DGECN(small, head, dm.objects, lr_scales=OmegaConf.create({"extractor": {"backbone": 0.1}}))  # as Hydra passes it
+    assert nested.lr_scales == {"extractor.backbone": 0.1}
+
+
 def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
     from dgecn.modules import PnPStage
     from dgecn.run import load_init_from

@@ -99,6 +99,21 @@ def pose_targets(batch: dict) -> PoseTargets:
     raise KeyError(f"a batch needs 'inst' (BOP data) or 'corr' (a correspondence benchmark); got keys {sorted(batch)}")
 
 
+def _flatten_names(tree: Mapping, option: str, prefix: str = "") -> dict[str, float]:
+    """``{extractor: {backbone: 0.1}}`` -> ``{"extractor.backbone": 0.1}`` (dotted keys pass through);
+    a leaf that is not a number raises ``ValueError`` naming ``option``."""
+    out: dict[str, float] = {}
+    for k, v in tree.items():
+        name = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out |= _flatten_names(v, option, name + ".")
+        elif isinstance(v, (int, float)) and not isinstance(v, bool):
+            out[name] = float(v)
+        else:
+            raise ValueError(f"{option}.{name}: expected a number (an LR factor), got {v!r}")
+    return out
+
+
 class PoseModule(LightningModule, abc.ABC):
     """Base LightningModule of the pose estimators (``PnPStage``, ``DGECN``, ...).
 
@@ -126,6 +141,15 @@ class PoseModule(LightningModule, abc.ABC):
         init_from: ``{depth | extractor | head: checkpoint path}``: read by ``dgecn.run.build``
             and loaded with ``init_parts`` (kept here so the config has one place for it).
         freeze: submodule names not to train (``freeze``), applied by the subclass once its parts exist.
+        lr_scales: ``{submodule name: factor}``: that part's learning rate is the optimiser's times
+            the factor (the longest matching name wins), e.g. ``{"extractor.backbone": 0.1}`` to
+            fine-tune a pretrained backbone gently; the scheduler scales every group alike. Nested
+            mappings name the same (``{extractor: {backbone: 0.1}}``, as a YAML or Hydra override
+            writes it: ``+model.lr_scales.extractor.backbone=0.1``).
+        bn_eval: submodule names whose BatchNorm layers stay in eval mode while training (their
+            running statistics, e.g. ImageNet's, normalise every batch and are not updated; the
+            affine weights still train): the full images and the RoI crops, which share the
+            backbone, then see the same normalisation in training and at test time.
     """
 
     def __init__(
@@ -141,10 +165,17 @@ class PoseModule(LightningModule, abc.ABC):
         max_skipped_steps: int = 20,
         init_from: Mapping[str, str | None] | None = None,
         freeze: list[str] | tuple[str, ...] = (),
+        lr_scales: Mapping[str, float] | None = None,
+        bn_eval: list[str] | tuple[str, ...] = (),
     ) -> None:
         super().__init__()
         self.init_from = {k: v for k, v in dict(init_from or {}).items() if v}
         self.freeze_names = list(freeze)
+        self.lr_scales = _flatten_names(lr_scales or {}, "model.lr_scales")
+        bad = {k: v for k, v in self.lr_scales.items() if not v >= 0}
+        if bad:
+            raise ValueError(f"model.lr_scales: factors must be >= 0, got {bad}")
+        self.bn_eval_names = list(bn_eval)
         if scheduler_interval not in ("step", "epoch"):
             raise ValueError(f"model.scheduler_interval must be 'step' or 'epoch', got {scheduler_interval!r}")
         if max_skipped_steps < 1:
@@ -383,23 +414,33 @@ class PoseModule(LightningModule, abc.ABC):
             loaded[key] = len(mine)
         return loaded
 
+    def _part(self, name: str, option: str) -> nn.Module:
+        try:
+            return self.get_submodule(name)
+        except AttributeError:
+            children = sorted(n for n, _ in self.named_children())
+            raise ValueError(f"{option}: no part {name!r} in {type(self).__name__} (its parts: {children}, and their children)") from None
+
     def freeze(self, names: list[str] | tuple[str, ...]) -> None:
         """Stop training the named submodules (``model.freeze``: e.g. ``[extractor.backbone, head]``);
-        frozen parts also stay in eval mode (their BatchNorm statistics are kept)."""
+        frozen parts also stay in eval mode (their BatchNorm statistics are kept). Also checks
+        ``model.bn_eval`` and ``model.lr_scales`` against the parts (called once they exist)."""
         self._frozen = []
         for name in names:
-            try:
-                part = self.get_submodule(name)
-            except AttributeError:
-                children = sorted(n for n, _ in self.named_children())
-                raise ValueError(f"model.freeze: no part {name!r} in {type(self).__name__} (its parts: {children}, and their children)") from None
+            part = self._part(name, "model.freeze")
             part.requires_grad_(False)
             self._frozen.append(part)
+        self._bn_eval = [m for name in self.bn_eval_names for m in self._part(name, "model.bn_eval").modules()
+                         if isinstance(m, nn.modules.batchnorm._BatchNorm)]
+        for name in self.lr_scales:
+            self._part(name, "model.lr_scales")
 
     def train(self, mode: bool = True):
         super().train(mode)
         for part in getattr(self, "_frozen", []):
             part.eval()
+        for bn in getattr(self, "_bn_eval", []):
+            bn.eval()
         return self
 
     # --------------------------------------------------------------- checkpoints
@@ -433,13 +474,27 @@ class PoseModule(LightningModule, abc.ABC):
                 self._fit_start = time.perf_counter() - self._elapsed_before
 
     # ---------------------------------------------------------------- optimiser
+    def param_groups(self) -> list[dict]:
+        """The trainable parameters, one group per ``lr_scales`` factor (``lr_scale`` in each
+        group; the longest matching submodule name decides a parameter's group)."""
+        names = sorted(self.lr_scales, key=len, reverse=True)
+        groups: dict[float, list[nn.Parameter]] = {}
+        for pname, p in self.named_parameters():
+            if not p.requires_grad:
+                continue
+            part = next((n for n in names if pname.startswith(n + ".")), None)
+            groups.setdefault(self.lr_scales[part] if part else 1.0, []).append(p)
+        return [{"params": ps, "lr_scale": f} for f, ps in groups.items()]
+
     def configure_optimizers(self):
         params = [p for p in self.parameters() if p.requires_grad]
         if not params:
             return None
         if self.optimizer_factory is None:
             raise ValueError(f"model.optimizer is not set: {type(self).__name__} needs a (partial) optimizer to train")
-        opt = self.optimizer_factory(params=params)
+        opt = self.optimizer_factory(params=self.param_groups())
+        for group in opt.param_groups:  # each group's LR = the optimiser's x its factor, before the scheduler reads them
+            group["lr"] *= group.pop("lr_scale")
         if self.scheduler_factory is None:
             return opt
         if self.scheduler_interval == "step":  # a per-step schedule is told the run's length
