@@ -6,7 +6,7 @@ from pathlib import Path
 
 from datamodules.synth import SynthParams, generate
 
-TINY_SYNTH = SynthParams(scenes=2, test_scenes=1, val_scenes=1, views=3, width=160, height=120, focal=180.0, num_objects=5, seed=3, version=1)
+TINY_SYNTH = SynthParams(scenes=2, test_scenes=1, val_scenes=1, views=3, width=160, height=120, focal=180.0, num_objects=5, seed=3, clip_views=1, version=1)
 # version 1 (the old seeding): the tolerances of the tests on it were set on these scenes
 _CACHE: dict[str, Path] = {}
 

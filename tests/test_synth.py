@@ -213,6 +213,20 @@ def test_clip_views_give_every_view_a_close_neighbour_and_pose_order_finds_it(tm
         BOPDataset(root, ["train_pbr"], reg, neighbour_order="time")
 
 
+def test_synth_params_defaults_are_the_config_s():
+    """``SynthParams()`` (``dgecn-synth`` without options) is what ``python train.py`` renders:
+    ``conf/data/synth.yaml``'s ``synth`` block, key for key (one value, not two that drift)."""
+    from dataclasses import asdict
+    from pathlib import Path
+
+    from omegaconf import OmegaConf
+
+    block = OmegaConf.to_container(OmegaConf.load(Path(__file__).resolve().parents[1] / "conf" / "data" / "synth.yaml").synth)
+    defaults = asdict(SynthParams())
+    assert {k: defaults[k] for k in block} == block
+    assert set(defaults) - set(block) == {"min_visib_fract"}  # the generated test targets' visibility threshold, not a config key
+
+
 def test_bad_synth_params():
     with pytest.raises(ValueError, match="views"):
         SynthParams(views=0)
@@ -237,7 +251,7 @@ def test_cli_generates_a_dataset(tmp_path):
 
 def test_the_test_and_val_scenes_do_not_depend_on_the_number_of_train_scenes(tmp_path):
     """Version 2 seeds each scene by (seed, split, scene id): runs that differ in ``scenes`` are
-    tested on the same scenes. Version 1 (the default) numbers the scenes across the splits, so
+    tested on the same scenes. Version 1 (the old seeding) numbers the scenes across the splits, so
     its test scene 0 with 2 train scenes is the third train scene of a 3-scene set."""
     small = dict(test_scenes=1, val_scenes=1, views=2, width=48, height=36, focal=50.0, num_objects=2, seed=5)
 

@@ -43,13 +43,15 @@ COMPLETE = ".complete"
 
 @dataclass(frozen=True)
 class SynthParams:
-    """Everything that determines the generated dataset (and so its cache key)."""
+    """Everything that determines the generated dataset (and so its cache key). The defaults are
+    ``conf/data/synth.yaml``'s ``synth`` block (what ``python train.py`` renders), which a test
+    keeps equal, so ``dgecn-synth`` without options writes the same dataset."""
 
     scenes: int = 96  # train_pbr scenes
     test_scenes: int = 3
     val_scenes: int = 2  # the "val" split: model selection never sees the test scenes
     views: int = 8  # camera views per scene
-    clip_views: int = 1  # consecutive views per short camera path (1 = every view from a random viewpoint)
+    clip_views: int = 2  # consecutive views per short camera path (1 = every view from a random viewpoint)
     width: int = 320
     height: int = 240
     focal: float = 360.0  # px
