@@ -378,6 +378,36 @@ def test_lr_scales_and_bn_eval(dm, batch):
     assert nested.lr_scales == {"extractor.backbone": 0.1}
 
 
+def test_a_lightning_fit_keeps_the_frozen_and_bn_eval_parts_in_eval_mode(dm, tmp_path):
+    """Lightning does not call ``train()`` when a fit starts, and restores the modes it found after
+    each validation: at every training step (after the sanity check and after a validation) the
+    frozen part and the ``bn_eval`` part are in eval mode, and the backbone's BatchNorm
+    statistics are the ones it started with."""
+    from functools import partial
+
+    import lightning as L
+
+    small = lambda objects: DGECNExtractor(objects, **SMALL)  # noqa: E731
+    head = DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,))
+    model = DGECN(small, head, dm.objects, optimizer=partial(torch.optim.AdamW, lr=1e-3), freeze=["extractor.depth_net"],
+                  bn_eval=["extractor.backbone"])
+    bn = model.extractor.backbone.bn1
+    start = bn.running_mean.clone()
+    seen = []
+
+    class Modes(L.Callback):
+        def on_train_batch_start(self, trainer, module, batch, batch_idx):
+            ex = module.extractor
+            seen.append((ex.training, ex.backbone.bn1.training, ex.backbone.layer1.training, ex.depth_net.training, ex.fpn.smooth[1].training))
+
+    trainer = L.Trainer(max_epochs=2, limit_train_batches=2, limit_val_batches=1, num_sanity_val_steps=1, logger=False,
+                        enable_progress_bar=False, enable_model_summary=False, enable_checkpointing=False, accelerator="cpu",
+                        callbacks=[Modes()], default_root_dir=tmp_path)
+    trainer.fit(model, datamodule=dm)
+    assert seen == [(True, False, True, False, True)] * 4
+    assert torch.equal(bn.running_mean, start)
+
+
 def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
     from dgecn.modules import PnPStage
     from dgecn.run import load_init_from

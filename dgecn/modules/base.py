@@ -284,6 +284,12 @@ class PoseModule(LightningModule, abc.ABC):
     def on_fit_start(self) -> None:
         self._fit_start = time.perf_counter() - self._elapsed_before
 
+    def on_train_start(self) -> None:
+        """Lightning never calls ``train()`` at the start of a fit (the module trains in the mode
+        it was built in, and each validation restores the modes it found): apply ours here, so
+        the frozen and ``bn_eval`` parts are in eval mode from the first step on."""
+        self.train()
+
     # ------------------------------------------------------------------ metrics
     def _update(self, metric: PoseMetrics, est: PoseEstimate, targets: PoseTargets) -> None:
         metric.update(targets.obj_id, est.R.detach(), est.t.detach(), targets.R, targets.t, targets.K, est.valid)
