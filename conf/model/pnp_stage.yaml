@@ -8,7 +8,7 @@ init_from:                 # parts from other runs' checkpoints (e.g. a depth_st
   extractor: null
   head: null
 freeze: []                 # submodules not to train, e.g. [extractor.backbone, extractor.depth_net]
-lr_scales: {}              # submodule -> LR factor, e.g. {extractor.backbone: 0.1} (the longest matching name wins)
+lr_scales: {}              # submodule -> LR factor, e.g. {extractor: {backbone: 0.1}} = +model.lr_scales.extractor.backbone=0.1 (the longest name wins)
 bn_eval: []                # submodules whose BatchNorm keeps its running statistics in training, e.g. [extractor.backbone]
 symmetric_loss: true
 rotation_term: 1.0          # + this x L_p(R, t_gt): the rotation's own signal (0 = the paper's L_p alone)
