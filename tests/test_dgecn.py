@@ -357,15 +357,15 @@ def test_lr_scales_and_bn_eval(dm, batch):
     assert lr_of[id(model.extractor.seg_head.net[-1].weight)] == pytest.approx(5e-4)
     assert lr_of[id(next(model.head.parameters()))] == pytest.approx(1e-3)
     assert len(lr_of) == sum(p.requires_grad for p in model.parameters()) and all("lr_scale" not in g for g in opt.param_groups)
-    sched = warmup_cosine(opt, total_steps=100, warmup=0.1)
+    warmup_cosine(opt, total_steps=100, warmup=0.1)  # sets each group's LR for the first step
     assert sorted(g["lr"] for g in opt.param_groups) == pytest.approx([1e-5, 5e-5, 1e-4])  # step 1 of 10 of the warm-up, each group
-    del sched
     model.train()
     bn = model.extractor.backbone.bn1
     assert not bn.training and model.extractor.fpn.smooth[1].training and model.extractor.backbone.training
-    before = bn.running_mean.clone()
+    before, fpn_before = bn.running_mean.clone(), model.extractor.fpn.smooth[1].running_mean.clone()
     model.extractor(batch)
-    assert torch.equal(bn.running_mean, before)  # kept, while the FPN's BatchNorm (training) moves
+    assert torch.equal(bn.running_mean, before)  # kept ...
+    assert not torch.equal(model.extractor.fpn.smooth[1].running_mean, fpn_before)  # ... while the FPN's BatchNorm (training) moves
     with pytest.raises(ValueError, match="model.lr_scales: no part 'extractor.nope'"):
         DGECN(small, head, dm.objects, lr_scales={"extractor.nope": 0.1})
     with pytest.raises(ValueError, match="model.bn_eval: no part 'backbone'"):
