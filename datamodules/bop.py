@@ -513,7 +513,7 @@ class BOPDataset(Dataset):
         valid = np.abs(xyz).sum(-1) > 0
         regions = np.full((self.out_size, self.out_size), -1, dtype=np.int64)
         if valid.any() and mode != "off":
-            centres = self.registry.regions[g["obj_id"]].numpy()
+            centres = self.registry.objects[g["obj_id"]].regions.numpy()
             d2 = ((xyz[valid][:, None] - centres[None]) ** 2).sum(-1)
             regions[valid] = d2.argmin(1)
         out["regions"] = torch.from_numpy(regions)

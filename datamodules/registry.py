@@ -43,8 +43,8 @@ class ObjectRegistry:
         max_continuous_step: sampling of continuous symmetries (fraction of the diameter).
 
     Attributes:
-        objects: ``{obj_id: ObjectModel}`` (``keypoints`` = the ``G + 1`` keypoints).
-        regions: ``{obj_id: (R, 3) tensor}`` metres.
+        objects: ``{obj_id: ObjectModel}`` (``keypoints`` = the ``G + 1`` keypoints,
+            ``regions`` = the ``num_regions`` centres, metres).
         models_dir: the folder read.
     """
 
@@ -82,7 +82,6 @@ class ObjectRegistry:
         self.num_keypoints, self.num_regions = int(num_keypoints), int(num_regions)
         cache = self._load_cache()
         self.objects: dict[int, ObjectModel] = {}
-        self.regions: dict[int, torch.Tensor] = {}
         self.info = {i: info[i] for i in ids}
         dirty = False
         for i in ids:
@@ -108,9 +107,9 @@ class ObjectRegistry:
                 sym_R=sym_R.float(),
                 sym_t=sym_t.float(),
                 keypoints=torch.as_tensor(kp, dtype=torch.float32),
+                regions=torch.as_tensor(np.asarray(entry[rg_key]) / 1000.0, dtype=torch.float32),
                 name=(names or {}).get(i, ""),
             )
-            self.regions[i] = torch.as_tensor(np.asarray(entry[rg_key]) / 1000.0, dtype=torch.float32)
         if dirty:
             self._save_cache(cache)
 

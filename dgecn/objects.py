@@ -20,6 +20,8 @@ class ObjectModel:
         sym_R: ``(S, 3, 3)`` symmetry rotations, identity first.
         sym_t: ``(S, 3)`` symmetry translations, metres.
         keypoints: ``(G, 3)`` 3D keypoints in metres (e.g. FPS), or ``None``.
+        regions: ``(Q, 3)`` surface-region centres in metres (FPS; GDR-Net's region labels are
+            the nearest centre of a surface point), or ``None``.
         name: human-readable name for tables.
     """
 
@@ -30,6 +32,7 @@ class ObjectModel:
     sym_R: torch.Tensor = field(default_factory=lambda: torch.eye(3)[None])
     sym_t: torch.Tensor = field(default_factory=lambda: torch.zeros(1, 3))
     keypoints: torch.Tensor | None = None
+    regions: torch.Tensor | None = None
     name: str = ""
 
     def __post_init__(self) -> None:
@@ -39,6 +42,8 @@ class ObjectModel:
             raise ValueError(f"object {self.obj_id}: diameter must be > 0 metres, got {self.diameter}")
         if self.sym_R.shape[1:] != (3, 3) or self.sym_t.shape != (self.sym_R.shape[0], 3):
             raise ValueError(f"object {self.obj_id}: sym_R must be (S, 3, 3) and sym_t (S, 3)")
+        if self.regions is not None and (self.regions.dim() != 2 or self.regions.shape[1] != 3):
+            raise ValueError(f"object {self.obj_id}: regions must be (Q, 3) centres, got {tuple(self.regions.shape)}")
 
     @property
     def label(self) -> str:

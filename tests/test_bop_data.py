@@ -106,7 +106,7 @@ def test_crop_targets_agree_with_the_renderer(root):
                 if abs(X_c[2] - z_seen) < 2e-3:  # the keypoint is the surface seen there (not hidden, not at an edge)
                     assert np.linalg.norm(rendered[vi, ui] - X_m) < 4 * px + 2e-3
         regions = inst["regions"].numpy()
-        centres = ds.registry.regions[int(inst["obj_id"])].numpy()
+        centres = ds.registry.objects[int(inst["obj_id"])].regions.numpy()
         vs, us = np.nonzero(both)
         d2 = ((xyz[vs, us][:, None] - centres[None]) ** 2).sum(-1)
         assert (regions[vs, us] == d2.argmin(1)).all()

@@ -1,5 +1,7 @@
 """extractor=gdrnet: dense xyz / mask / region maps, their targets, both correspondence forms."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -64,3 +66,38 @@ def test_targets_on_a_coarser_grid_are_the_masked_block_means(dm, batch):
     block, kb = fine[i, :, 4 * v : 4 * v + 4, 4 * u : 4 * u + 4], known[i, 4 * v : 4 * v + 4, 4 * u : 4 * u + 4]
     assert torch.allclose(xyz[i, :, v, u], block[:, kb].mean(-1), atol=1e-6)
     assert regions.shape == mask.shape == (fine.shape[0], 16, 16) and (regions[mask] >= 0).all()
+
+
+def test_symmetry_aware_xyz_and_region_targets_do_not_depend_on_which_equivalent_pose_is_annotated(dm, batch):
+    """A symmetric object annotated with an equivalent pose (its maps re-expressed in it) gets the
+    same xyz and region targets with symmetry_aware; without it they differ. Asymmetric objects
+    keep the annotated pose's targets either way."""
+    inst = batch["inst"]
+    sym = torch.tensor([dm.objects[int(o)].sym_R.shape[0] > 1 for o in inst["obj_id"]])
+    assert sym.any() and (~sym).any()
+    R2, t2, xyz2, reg2 = inst["R"].clone(), inst["t"].clone(), inst["xyz"].clone(), inst["regions"].clone()
+    for i in torch.nonzero(sym)[:, 0].tolist():  # annotate an equivalent pose (R S, R s + t) instead
+        obj = dm.objects[int(inst["obj_id"][i])]
+        S, s = obj.sym_R[obj.sym_R.shape[0] // 2].float(), obj.sym_t[obj.sym_R.shape[0] // 2].float()
+        R2[i], t2[i] = inst["R"][i] @ S, inst["R"][i] @ s + inst["t"][i]
+        known = inst["xyz"][i].abs().sum(0) > 0
+        x = inst["xyz"][i].permute(1, 2, 0)[known]  # (k, 3) model points under the annotated pose
+        x2 = (x - s) @ S  # S^T (x - s): the same camera points under the equivalent pose
+        xyz2[i].permute(1, 2, 0)[known] = x2
+        reg2[i][known] = torch.cdist(x2, obj.regions).argmin(-1)
+    flipped = {**batch, "inst": {**inst, "R": R2, "t": t2, "xyz": xyz2, "regions": reg2}}
+    aware = GDRNetExtractor(dm.objects, **{**SMALL, "symmetry_aware": True})
+    plain = GDRNetExtractor(dm.objects, **SMALL)
+    (xyz_a, mask_a, reg_a), (xyz_f, mask_f, reg_f) = aware._targets(batch), aware._targets(flipped)
+    assert torch.equal(mask_a, mask_f)
+    m = mask_a[:, None].expand_as(xyz_a)
+    assert torch.allclose(xyz_a[m], xyz_f[m], atol=2e-3)  # metres; the cone's sampled symmetry
+    assert (reg_a[mask_a] == reg_f[mask_a]).float().mean() > 0.97
+    xyz_p, _, reg_p = plain._targets(batch)
+    assert torch.equal(xyz_a[~sym], xyz_p[~sym])
+    assert torch.equal(reg_a[~sym][mask_a[~sym]], reg_p[~sym][mask_a[~sym]])
+    moved = (xyz_p - plain._targets(flipped)[0]).norm(dim=1)[sym][mask_a[sym]]
+    assert moved.amax() > 0.01  # without it the flipped annotation moves the targets by centimetres
+    no_regions = {k: dataclasses.replace(o, regions=None) for k, o in dm.objects.items()}
+    with pytest.raises(ValueError, match="symmetry_aware=true recomputes the region labels"):
+        GDRNetExtractor(no_regions, **{**SMALL, "symmetry_aware": True})

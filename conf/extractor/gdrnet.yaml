@@ -13,3 +13,5 @@ num_regions: ${oc.select:data.num_regions,64}
 xyz_weight: 1.0           # the three terms of loss_kp (x model.lambdas.kp)
 mask_weight: 1.0
 region_weight: 1.0
+# symmetry_aware (dgecn.yaml's, false): true re-expresses the xyz and region targets of symmetric objects in their
+# canonical equivalent pose (ours; GDR-Net trains on the annotated pose)

@@ -12,6 +12,13 @@ extractor's grid when ``data.out_size`` is a multiple of it).
 The room's (``DGECNExtractor``): the full-image backbone + FPN + segmentation that finds the
 instances, the RoI crop and its fused features; no depth.
 
+Ours, not GDR-Net's: with ``extractor.symmetry_aware=true`` the xyz and region targets of a
+symmetric object are those of its canonical equivalent pose (``closest_symmetric_pose``, as for
+the keypoint extractors): a flipped brick shows the same image, so it gets the same targets
+instead of one of two that the head can only average. GDR-Net's release trains on the annotated
+pose (its symmetric objects rely on the symmetry-aware point-matching loss), which stays the
+default.
+
 Two forms of the same prediction:
 
 * dense, for ``pnp=patch pnp.in_channels=<map_channels>``: GDR-Net's Patch-PnP input, the
@@ -31,7 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..geometry import roi_cell_to_image
+from ..geometry import closest_symmetric_pose, roi_cell_to_image
 from ..objects import ObjectModel
 from .base import Correspondences
 from .dgecn import DGECNExtractor, _conv_bn
@@ -48,7 +55,8 @@ class GDRNetExtractor(DGECNExtractor):
         map_channels: the dense form's channel count, ``5 + num_regions`` (checked; set
             ``pnp.in_channels`` to it for Patch-PnP on the maps).
         xyz_weight, mask_weight, region_weight: the three terms inside ``loss_kp``.
-        **kwargs: ``DGECNExtractor`` arguments; ``use_depth`` must stay false.
+        **kwargs: ``DGECNExtractor`` arguments; ``use_depth`` must stay false; with
+            ``symmetry_aware`` every object needs its ``regions`` centres (``num_regions`` of them).
     """
 
     dense_x3d = True
@@ -74,6 +82,12 @@ class GDRNetExtractor(DGECNExtractor):
         hi = torch.stack([objects[i].points.float().max(0).values for i in ids])
         self.register_buffer("xyz_min", lo, persistent=False)
         self.register_buffer("xyz_extent", (hi - lo).clamp_min(1e-6), persistent=False)
+        if self.symmetry_aware:
+            bad = [i for i in ids if objects[i].regions is None or objects[i].regions.shape[0] != self.num_regions]
+            if bad:
+                raise ValueError(f"extractor=gdrnet extractor.symmetry_aware=true recomputes the region labels: objects {bad} "
+                                 f"have no {self.num_regions} region centres (ObjectModel.regions; extractor.num_regions = data.num_regions)")
+            self.register_buffer("region_centres", torch.stack([objects[i].regions.float() for i in ids]), persistent=False)  # (O, Q, 3)
         fuse = self.corr_head[0][0].in_channels
         width = self.corr_head[0][0].out_channels
         self.per_object = 4 + self.num_regions + 1  # xyz, mask, regions + background
@@ -99,6 +113,8 @@ class GDRNetExtractor(DGECNExtractor):
         ``mask (n, R, R)`` bool, ``regions (n, R, R)`` long (-1 = none)."""
         inst, R = batch["inst"], self.out_size
         xyz, mask, regions = inst["xyz"], inst["mask_visib"], inst["regions"]
+        if self.symmetry_aware:
+            xyz, regions = self._canonical_maps(batch, xyz, regions)
         S = xyz.shape[-1]
         if S == R:
             return xyz, mask & inst["has_mask"].view(-1, 1, 1), regions
@@ -110,6 +126,24 @@ class GDRNetExtractor(DGECNExtractor):
         mask_r = F.avg_pool2d(mask[:, None].to(xyz.dtype), f)[:, 0] >= 0.5
         regions_r = regions[:, f // 2 :: f, f // 2 :: f]  # the label at each coarse cell's centre
         return xyz_r, mask_r & (regions_r >= 0) & inst["has_mask"].view(-1, 1, 1), regions_r
+
+    def _canonical_maps(self, batch: dict, xyz: torch.Tensor, regions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The maps of ``target_pose`` (the canonical equivalent pose) from those of the annotated
+        one: the camera point ``X = R x + t`` a cell sees is the same, so its model point under
+        ``(R_c, t_c)`` is ``x' = R_c^T (R x + t - t_c)``; the region label is re-taken as the
+        nearest centre of ``x'``. ``xyz (n, 3, S, S)`` metres (0 = unknown), ``regions (n, S, S)``."""
+        inst = batch["inst"]
+        R_c, t_c = self.target_pose(batch)
+        A = R_c.transpose(1, 2) @ inst["R"]  # (n, 3, 3): x -> x'
+        b = (R_c.transpose(1, 2) @ (inst["t"] - t_c)[..., None])[..., 0]  # (n, 3)
+        known = xyz.abs().sum(1, keepdim=True) > 0
+        moved = torch.where(known, torch.einsum("nij,njvu->nivu", A, xyz) + b[..., None, None], torch.zeros_like(xyz))
+        centres = self.region_centres[self.class_of[inst["obj_id"]] - 1]  # (n, Q, 3)
+        nearest = torch.cdist(moved.flatten(2).transpose(1, 2), centres).argmin(-1).view_as(regions)
+        # the instances annotated in their canonical pose keep their maps bit for bit
+        changed = ((R_c != inst["R"]).flatten(1).any(1) | (t_c != inst["t"]).any(1)).view(-1, 1, 1)
+        return (torch.where(changed[:, None], moved, xyz),
+                torch.where(changed & (regions >= 0), nearest, regions))
 
     def losses(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
         """``loss_seg`` (full image), ``loss_kp`` = the weighted sum of ``loss_xyz`` (L1 on the
