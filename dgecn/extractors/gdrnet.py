@@ -38,7 +38,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from ..geometry import closest_symmetric_pose, roi_cell_to_image
+from ..geometry import roi_cell_to_image
 from ..objects import ObjectModel
 from .base import Correspondences
 from .dgecn import DGECNExtractor, _conv_bn
