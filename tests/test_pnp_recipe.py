@@ -112,6 +112,61 @@ def test_decode_pose_lsq_with_the_true_rotation_is_exact():
     assert rot_deg(R, b["R_gt"]).max() < 0.05 and (t - b["t_gt"]).norm(dim=-1).max() < 2e-3
 
 
+def _surface_feat(corr, z_surface):
+    """``corr`` with every hypothesis' 3D point at depth ``z_surface (N,)`` (1 mm of spread)."""
+    N, G, M = corr.num_instances, corr.num_groups, corr.num_hypotheses
+    feat = torch.zeros(N, G, M, 6)
+    feat[..., 2] = z_surface.view(N, 1, 1) + 1e-3 * torch.randn(N, G, M, generator=torch.Generator().manual_seed(0))
+    return dataclasses.replace(corr, feat=feat)
+
+
+def test_depth_translation_takes_its_depth_from_the_points_where_lsq_takes_it_from_the_spread():
+    b = batch(sigma=0.0, ratio=0.0)
+    corr = b["corr"]
+    R_allo = egocentric_to_allocentric(b["R_gt"], b["t_gt"])  # the cube is centred on its keypoints: X_mean = 0
+    rot6d = rot6d_encode(R_allo, "rows")
+    # the keypoints drawn 20 % too far apart around their mean: lsq puts the object 20 % nearer
+    c = corr.x2d.mean((1, 2), keepdim=True)
+    wide = dataclasses.replace(corr, x2d=c + 1.2 * (corr.x2d - c))
+    offset = 0.04  # metres from the (fake) visible surface to the centre
+    wide = _surface_feat(wide, b["t_gt"][:, 2] - offset)
+    fr = cluster_frame(wide)
+    _, t_lsq = decode_pose(rot6d, torch.zeros(8, 3), wide, fr, "rows", "lsq")
+    delta = torch.zeros(8, 3)
+    delta[:, 2] = offset / fr.rho
+    R, t = decode_pose(rot6d, delta, wide, fr, "rows", "depth")
+    rel_lsq = (t_lsq[:, 2] / b["t_gt"][:, 2] - 1).abs()
+    assert rel_lsq.min() > 0.1  # the keypoints' spread misleads lsq ...
+    assert (t[:, 2] - b["t_gt"][:, 2]).abs().max() < 2e-3  # ... the depth map does not (metres)
+    # the ray is lsq's: the object's direction from the camera is unchanged
+    assert torch.allclose(t / t.norm(dim=-1, keepdim=True), t_lsq / t_lsq.norm(dim=-1, keepdim=True), atol=1e-4)
+    assert rot_deg(R, b["R_gt"]).max() < 0.5  # degrees (the widened centroids move the ray a little)
+    # the offset is regressed, in units of rho: a zero offset lands on the surface
+    _, t0 = decode_pose(rot6d, torch.zeros(8, 3), wide, fr, "rows", "depth")
+    assert torch.allclose(t0[:, 2], b["t_gt"][:, 2] - offset, atol=2e-3)
+    # the median ignores a third of the points at a wrong depth (the background seen at the mask's edge)
+    bad = wide.feat.clone()
+    bad[:, :, : wide.num_hypotheses // 3, 2] += 0.5
+    _, t_bad = decode_pose(rot6d, delta, dataclasses.replace(wide, feat=bad), fr, "rows", "depth")
+    assert (t_bad[:, 2] - b["t_gt"][:, 2]).abs().max() < 5e-3
+
+
+def test_depth_translation_keeps_lsq_where_no_depth_is_known_and_needs_the_points():
+    b = batch(sigma=0.0, ratio=0.0)
+    corr = _surface_feat(b["corr"], b["t_gt"][:, 2])
+    corr.feat[:3, ..., 2] = 0.0  # the DRN removed every pixel of three instances
+    fr = cluster_frame(corr)
+    rot6d = rot6d_encode(egocentric_to_allocentric(b["R_gt"], b["t_gt"]), "rows")
+    delta = torch.full((8, 3), 0.5)
+    _, t_lsq = decode_pose(rot6d, delta, corr, fr, "rows", "lsq")
+    _, t = decode_pose(rot6d, delta, corr, fr, "rows", "depth")
+    assert torch.equal(t[:3], t_lsq[:3]) and not torch.allclose(t[3:], t_lsq[3:])
+    with pytest.raises(ValueError, match="pnp.translation=depth"):
+        decode_pose(rot6d, delta, dataclasses.replace(corr, feat=None), fr, "rows", "depth")
+    with pytest.raises(ValueError, match="pnp.refine=gn"):
+        DGPnP(translation="depth", refine="gn")
+
+
 def test_pose_options_are_checked_by_name():
     for opt, bad in (("rot6d", "quat"), ("translation", "roi"), ("robust_init", "median"), ("rot_init", "kabsch"), ("refine", "lm")):
         with pytest.raises(ValueError, match=f"pnp.{opt}"):

@@ -29,8 +29,11 @@ class ClusterPnP(LearnedPnPHead):
         super().__init__(**learned)
         if self.rot_init != "affine":
             raise ValueError(f"ClusterPnP has no network: pnp.rot_init must be 'affine', got {self.rot_init!r}")
-        if self.translation == "site":
-            raise ValueError("ClusterPnP has no network to regress SITE: pnp.translation must be 'lsq' or 'cluster'")
+        if self.translation in ("site", "depth"):
+            raise ValueError(
+                f"ClusterPnP has no network to regress {'SITE' if self.translation == 'site' else 'the depth offset'}: "
+                "pnp.translation must be 'lsq' or 'cluster'"
+            )
         self.training = False  # no weights: the refinement always applies
 
     def regress(self, corr: Correspondences, frame: ClusterFrame) -> torch.Tensor:

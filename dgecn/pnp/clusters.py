@@ -27,12 +27,12 @@ import torch
 from ..extractors.base import Correspondences
 from ..geometry import view_rotation
 
-__all__ = ["ClusterFrame", "cluster_frame", "meanshift", "to_virtual_camera"]
+__all__ = ["ClusterFrame", "cluster_frame", "meanshift", "to_virtual_camera", "weighted_median"]
 
 ROBUST_INITS = ("meanshift", "none")
 
 
-def _weighted_median(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+def weighted_median(x: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """Per-coordinate weighted median of ``x (B, M, D)`` with weights ``w (B, M)`` >= 0 -> ``(B, D)``."""
     xs, order = x.sort(dim=1)
     ws = torch.gather(w[..., None].expand_as(x), 1, order)
@@ -73,7 +73,7 @@ def meanshift(
     if iterations < 1:
         raise ValueError(f"pnp.meanshift_iterations must be >= 1, got {iterations}")
     with torch.no_grad():
-        c = _weighted_median(x, w)  # the start; every iteration recomputes c from x and w
+        c = weighted_median(x, w)  # the start; every iteration recomputes c from x and w
     h = (h0 * scale).clamp_min(1e-6)
     lo, hi = h_min * scale, h_max * scale
     for _ in range(iterations):

@@ -1,6 +1,6 @@
 """From a learned head's raw outputs to an egocentric pose: the rotation parametrisation
 (``pnp.rot6d=cols|rows``), the rotation prior (``pnp.rot_init=affine|none``) and the
-translation (``pnp.translation=site|cluster|lsq``).
+translation (``pnp.translation=site|cluster|lsq|depth``).
 
 * ``cols`` is Zhou et al.'s 6D representation, the first two columns of the allocentric
   rotation; ``rows`` its first two *rows* (``R = GramSchmidt(x)^T``). Under weak perspective
@@ -27,12 +27,15 @@ import torch
 
 from ..extractors.base import Correspondences
 from ..geometry import matrix_to_rot6d, rot6d_to_matrix, site_decode, view_rotation
-from .clusters import ClusterFrame
+from .clusters import ClusterFrame, weighted_median
 
-__all__ = ["ROT6D", "TRANSLATIONS", "ROT_INITS", "affine_rotation", "decode_pose", "lsq_translation", "rot6d_decode", "rot6d_encode"]
+__all__ = [
+    "ROT6D", "TRANSLATIONS", "ROT_INITS", "affine_rotation", "decode_pose", "depth_translation", "lsq_translation", "rot6d_decode",
+    "rot6d_encode", "surface_depth",
+]
 
 ROT6D = ("cols", "rows")
-TRANSLATIONS = ("site", "cluster", "lsq")
+TRANSLATIONS = ("site", "cluster", "lsq", "depth")
 ROT_INITS = ("affine", "none")
 
 
@@ -113,11 +116,42 @@ def lsq_translation(R: torch.Tensor, frame: ClusterFrame, K: torch.Tensor, t_pre
     return torch.where(ok[:, None], t, t_prev)
 
 
+def surface_depth(corr: Correspondences) -> tuple[torch.Tensor, torch.Tensor]:
+    """The median camera-frame depth ``(N,)`` metres of the hypotheses' 3D points (``feat[..., 2]``,
+    the visible surface the extractor's cells see), over every valid hypothesis with a known
+    depth (> 0), and ``known (N,)`` bool: instances with at least one such point."""
+    if corr.feat is None or corr.feat.shape[-1] < 3:
+        raise ValueError(
+            "pnp.translation=depth reads the hypotheses' camera-frame 3D points (Correspondences.feat[..., :3]); this extractor gives "
+            f"{None if corr.feat is None else tuple(corr.feat.shape)}. Use pnp.translation=lsq"
+        )
+    N = corr.num_instances
+    z = corr.feat[..., 2].reshape(N, -1)
+    ok = (corr.valid.reshape(N, -1) & (z > 0)).to(z.dtype)
+    return weighted_median(z.detach()[..., None], ok)[:, 0], ok.sum(1) > 0
+
+
+def depth_translation(R: torch.Tensor, t: torch.Tensor, delta_z: torch.Tensor, corr: Correspondences, frame: ClusterFrame) -> torch.Tensor:
+    """The translation ``(N, 3)`` metres on the ray of ``t``'s mean group point, at the depth
+    ``surface_depth + delta_z x rho`` (``delta_z (N,)``: the regressed offset from the visible
+    surface to the mean group point, in units of the group points' RMS radius). Scaling along
+    the ray keeps the allocentric-to-egocentric view rotation, so ``R`` holds. Instances
+    without a known depth (or a solution behind the camera) keep ``t``."""
+    z_s, known = surface_depth(corr)
+    Xm = (R @ frame.X_mean[..., None])[..., 0]
+    p = t + Xm
+    z = z_s + delta_z.clamp(-5, 5) * frame.rho
+    ok = known & (z > 1e-3) & (p[:, 2] > 1e-3)
+    scale = torch.where(ok, z / p[:, 2].clamp_min(1e-3), torch.ones_like(z))
+    return p * scale[:, None] - Xm
+
+
 def decode_pose(
     rot6d: torch.Tensor, delta: torch.Tensor, corr: Correspondences, frame: ClusterFrame, rot6d_mode: str, translation: str
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Raw ``rot6d (N, 6)`` (allocentric, ``rot6d_mode``) and ``delta (N, 3)`` to an egocentric
-    ``R (N, 3, 3)`` and ``t (N, 3)`` metres (``delta`` is unused by ``lsq``)."""
+    ``R (N, 3, 3)`` and ``t (N, 3)`` metres (``delta`` is unused by ``lsq``; ``depth`` reads its
+    last entry)."""
     R_allo = rot6d_decode(rot6d, rot6d_mode)
     if translation == "site":
         t = site_decode(delta, corr.K, corr.roi_center, corr.roi_scale, corr.site_out_res)
@@ -131,4 +165,7 @@ def decode_pose(
         t = lsq_translation(R, frame, corr.K, t)
         p = t + (R @ frame.X_mean[..., None])[..., 0]
         R = view_rotation(p) @ R_allo
-    return R, lsq_translation(R, frame, corr.K, t)
+    t = lsq_translation(R, frame, corr.K, t)
+    if translation == "depth":
+        t = depth_translation(R, t, delta[:, 2], corr, frame)
+    return R, t

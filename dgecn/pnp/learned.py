@@ -7,8 +7,9 @@ refines it at test time. The choices are ablatable from the command line:
 * ``pnp.robust_init=meanshift|none``: robust cluster centres and memberships, or plain means;
 * ``pnp.rot6d=rows|cols``: the 6D rotation read as rows or columns;
 * ``pnp.rot_init=affine|none``: add the weak-perspective rotation (``decode.affine_rotation``);
-* ``pnp.translation=lsq|cluster|site``: closed-form least squares given R, the cluster frame,
-  or GDR-Net's SITE relative to the RoI;
+* ``pnp.translation=lsq|cluster|site|depth``: closed-form least squares given R, the cluster
+  frame, GDR-Net's SITE relative to the RoI, or ``lsq``'s ray at the depth of the hypotheses'
+  3D points plus a regressed offset;
 * ``pnp.refine=gn|none`` (+ ``refine_iterations``, ``refine_differentiable``): LM on the
   centroids outside training.
 """
@@ -82,6 +83,9 @@ class LearnedPnPHead(PnPHead):
         self.refine = check_choice("refine", refine, REFINES)
         if meanshift_iterations < 1 or refine_iterations < 1:
             raise ValueError(f"pnp.meanshift_iterations and pnp.refine_iterations must be >= 1, got {meanshift_iterations}, {refine_iterations}")
+        if self.translation == "depth" and self.refine == "gn":
+            raise ValueError("pnp.refine=gn re-solves the translation from the keypoint centroids alone and would undo "
+                             "pnp.translation=depth: use one of them")
         if not 0 < meanshift_h_max <= 1:
             raise ValueError(f"pnp.meanshift_h_max must be in (0, 1] (RoI units), got {meanshift_h_max}")
         self.meanshift_iterations, self.refine_iterations = meanshift_iterations, refine_iterations
