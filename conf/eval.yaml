@@ -12,6 +12,7 @@ defaults:
   - hydra: default
   - profile: null          # cpu | paper | cpu_long: run sizes, per data set in conf/sizing/<profile>_<data>.yaml
   - optional sizing: ${profile}_${data}
+  - optional pairing: ${extractor}_${pnp}   # an extractor + head pair's own settings: conf/pairing/<extractor>_<pnp>.yaml
   - depth_ablation: null   # both | extractor_only | pnp_only | none: the depth cells of Table 4
   - table1_row: null       # dgecn | pvnet | segdriven | gdrnet: a row of Table 1 (experiment=table1)
   - experiment: null

@@ -193,6 +193,8 @@ def test_predict_rejects_a_checkpoint_of_a_pnp_stage_and_a_missing_config(tmp_pa
     ("gdrnet", ["pnp=pvnet_uncertainty"], r"UncertaintyPnP needs keypoint groups .* extractor GDRNetExtractor gives a dense 3D point"),
     ("pvnet", ["pnp=patch", "pnp.in_channels=69"], r"PatchPnP reads dense maps \(pnp.in_channels=69\), but extractor PVNetExtractor gives none"),
     ("gdrnet", ["pnp=patch", "pnp.in_channels=27"], r"PatchPnP reads 27 map channels .* extractor GDRNetExtractor gives 69: set pnp.in_channels=69"),
+    ("pvnet", ["pnp=dgpnp", "pnp.translation=depth", "pnp.use_depth=false"], r"DGPnP with pnp.translation=depth reads the hypotheses' depth, but extractor PVNetExtractor gives none"),
+    ("segdriven", ["pnp=dgpnp", "pnp.translation=depth", "pnp.use_depth=false"], r"DGPnP with pnp.translation=depth .* extractor SegDrivenExtractor gives none"),
 ])
 def test_a_head_that_cannot_read_the_extractor_fails_at_build_time_naming_both(dm, extractor, pnp, message):
     from hydra.utils import instantiate

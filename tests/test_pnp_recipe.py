@@ -285,6 +285,23 @@ def test_every_learned_head_config_composes_with_the_recipe_and_the_paper_set():
         assert cfg.model.scheduler_interval == "step" and cfg.model.rotation_term == 1.0
 
 
+@pytest.mark.parametrize(("overrides", "translation"), [
+    ([], "depth"),  # python train.py: extractor=dgecn pnp=dgpnp (conf/pairing/dgecn_dgpnp.yaml)
+    (["pnp.translation=lsq"], "lsq"),  # the command line wins over the pair's setting
+    (["extractor=pvnet"], "lsq"),  # no depth in its hypotheses
+    (["pnp=pointnet"], "lsq"),
+    (["experiment=table4", "depth_ablation=both"], "depth"),
+    (["experiment=table4", "depth_ablation=extractor_only"], "lsq"),  # DG-PnP without depth reads none for its translation either
+    (["experiment=table4", "depth_ablation=none"], "lsq"),
+    (["experiment=table1", "table1_row=pvnet"], "lsq"),
+    (["experiment=table1", "table1_row=dgecn"], "depth"),
+    (["experiment=sphere"], "lsq"),
+])
+def test_the_dgecn_dgpnp_pair_takes_its_translation_depth_from_the_depth_map(overrides, translation):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        assert compose("train", overrides=[*overrides, "paths.output_dir=unused"]).pnp.translation == translation
+
+
 def test_cluster_pnp_is_near_exact_without_noise_and_has_no_weights():
     from dgecn.pnp import ClusterPnP
 

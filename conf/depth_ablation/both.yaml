@@ -5,3 +5,4 @@ extractor:
   depth_net: true
 pnp:
   use_depth: true
+  translation: depth         # the depth also sets the translation (conf/pairing/dgecn_dgpnp.yaml)

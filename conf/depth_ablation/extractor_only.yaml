@@ -5,3 +5,4 @@ extractor:
   depth_net: true
 pnp:
   use_depth: false
+  translation: lsq           # without depth: the translation from the keypoints alone

@@ -98,6 +98,12 @@ class DGECNExtractor(nn.Module):
     keypoint_cells = True
 
     @property
+    def gives_depth_points(self) -> bool:
+        """``Correspondences.feat`` holds each hypothesis' camera-frame point from the depth
+        network (what ``pnp.translation=depth`` reads)."""
+        return self.depth_net is not None
+
+    @property
     def map_channels(self) -> int | None:
         """Channels of ``Correspondences.maps`` (2 offsets + a confidence per keypoint), or None."""
         return 3 * self.num_groups

@@ -61,6 +61,7 @@ class GDRNetExtractor(DGECNExtractor):
 
     dense_x3d = True
     keypoint_cells = False  # per-cell 3D coordinates, not keypoints: no keypoint diagnostics
+    gives_depth_points = False  # feat: RGB only, its 3D points are 0
 
     @property
     def map_channels(self) -> int:

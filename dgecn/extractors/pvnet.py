@@ -51,6 +51,7 @@ class PVNetExtractor(DGECNExtractor):
 
     map_channels = None  # sparse form only
     keypoint_cells = False  # per-cell unit vectors, not keypoints: no keypoint diagnostics
+    gives_depth_points = False  # feat: RGB only, its 3D points are 0
 
     def __init__(self, objects: Mapping[int, ObjectModel], inlier_cos: float = 0.999, vote_seed: int = 0, vector_weight: float = 1.0, **kwargs) -> None:
         super().__init__(objects, **kwargs)

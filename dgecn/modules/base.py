@@ -51,10 +51,14 @@ def check_head_reads_extractor(extractor: nn.Module | None, head: nn.Module) -> 
     """Fail at build time, naming both, when ``head`` cannot read what ``extractor`` gives: a
     keypoint-only head (``needs_keypoint_groups``) on dense 3D points per group, or a head that
     reads ``in_channels`` map channels from an extractor whose maps have another count or that
-    gives none."""
+    gives none, or a head with ``pnp.translation=depth`` on an extractor whose hypotheses carry
+    no depth (``gives_depth_points``)."""
     if extractor is None:
         return
     ext, hd = type(extractor).__name__, type(head).__name__
+    if getattr(head, "translation", None) == "depth" and not getattr(extractor, "gives_depth_points", True):
+        raise ValueError(f"pnp head {hd} with pnp.translation=depth reads the hypotheses' depth, but extractor {ext} gives none: "
+                         "use pnp.translation=lsq (or an extractor with a depth network, extractor=dgecn)")
     if getattr(head, "needs_keypoint_groups", False) and getattr(extractor, "dense_x3d", False):
         raise ValueError(f"pnp head {hd} needs keypoint groups (one 3D point per group), but extractor {ext} gives a dense 3D point per hypothesis")
     want = getattr(head, "in_channels", None) if getattr(head, "read_maps", False) else None
