@@ -3,7 +3,7 @@
 # A partial: the model builds it for the dataset's objects.
 defaults:
   - backbone: efficientnet_lite0   # extractor/backbone=efficientnet_lite0|resnet: ImageNet-pretrained Lite0 (its weights are in
-                                   # a PyPI wheel, a core dependency): python train.py scores 8.3 % ADD(-S)@0.1d on synth in 25 min,
+                                   # a PyPI wheel, a core dependency): python train.py scored 8.3 % ADD(-S)@0.1d on synth in 25 min (pnp.translation=lsq),
                                    # the from-scratch ResNet-18 at width 0.5 2.9 % in 20 min on the same test split (README).
   - _self_
 
