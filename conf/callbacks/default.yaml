@@ -1,7 +1,8 @@
-model_checkpoint:          # the best epoch by the monitored val metric (tested at the end of train.py)
+model_checkpoint:          # the best validation by the monitored val metric (tested at the end of train.py); the name
+                           # carries the step, since +trainer.val_check_interval validates several times an epoch
   _target_: lightning.pytorch.callbacks.ModelCheckpoint
   dirpath: ${paths.output_dir}/checkpoints
-  filename: "epoch_{epoch:03d}"
+  filename: "epoch_{epoch:03d}-step_{step:06d}"
   monitor: val/add_mean
   mode: min
   save_last: false
