@@ -4,7 +4,7 @@
 defaults:
   - backbone: efficientnet_lite0   # extractor/backbone=efficientnet_lite0|resnet: ImageNet-pretrained Lite0 (its weights are in
                                    # a PyPI wheel, a core dependency): python train.py scored 8.3 % ADD(-S)@0.1d on synth in 25 min (pnp.translation=lsq),
-                                   # the from-scratch ResNet-18 at width 0.5 2.9 % in 20 min on the same test split (README).
+                                   # the from-scratch ResNet-18 at width 0.5 2.9 % in 20 min on the same test split (docs/dgecn_synth_measurements.md).
   - _self_
 
 _target_: dgecn.extractors.DGECNExtractor
@@ -40,4 +40,4 @@ pad_scale: ${oc.select:data.pad_scale,1.5}
 mask_threshold: 0.5
 symmetry_aware: false     # true: keypoint targets of symmetric objects from their canonical equivalent pose (closest to the
                           # camera frame). Off by default: on synth it lowered ADD(-S)@0.1d in both runs measured (default 9.2 -> 6.0 %,
-                          # profile=cpu_long 16.7 -> 4.2 %; the brick's depth), while AR rose 8.2 -> 9.0 % and REP@5px 0.8 -> 6.1 % (README)
+                          # the then profile=cpu_long (64 scenes x 10) 16.7 -> 4.2 %; the brick's depth), while AR rose 8.2 -> 9.0 % and REP@5px 0.8 -> 6.1 % (docs/dgecn_synth_measurements.md)
