@@ -2,8 +2,8 @@
 # profile=cpu_long on the built-in synth data: 384 training scenes (3072 images; generated once,
 # ~5 min) and 3 epochs of them (1152 steps, ~95 min on 2 AMD EPYC cores with Lite0), validated
 # every 192 steps. Measured (README; docs/dgecn_synth_measurements.md): test ADD(-S)@0.1d 40.3 % on 341 instances
-# (data.synth.test_scenes=10), against 24.7 % for the earlier cpu_long (128 scenes x 5 epochs =
-# 640 steps, ~45 min: data.synth.scenes=128 trainer.max_epochs=5) and 18.4 % for python train.py.
+# (data.synth.test_scenes=10; 45.0 % on the default 100), against 24.7 % for the earlier cpu_long (128 scenes x 5 epochs =
+# 640 steps, ~42 min: data.synth.scenes=128 trainer.max_epochs=5) and 18.4 % for python train.py.
 # Distinct views beat repeats at equal steps (64 x 10 against 128 x 5: 11.7 against 19.6 %).
 data:
   synth:
