@@ -453,7 +453,7 @@ def test_profiles_size_each_data_set(profile, data):
         elif profile == "cpu_long":
             assert bb.name == "efficientnet_lite0" and "depth" not in bb and cfg.extractor == base.extractor  # the default's backbone
             if data == "synth":
-                assert (cfg.data.synth.scenes, cfg.trainer.max_epochs, cfg.trainer.val_check_interval) == (384, 3, 192)  # distinct views over repeats (README)
+                assert (cfg.data.synth.scenes, cfg.trainer.max_epochs, cfg.trainer.val_check_interval) == (384, 3, 0.5)  # distinct views over repeats (README)
             else:  # no cpu_long sizing for the BOP datasets yet
                 assert cfg == base
         elif data == "synth":  # Table 1's first stage on synth: 12 epochs, L_p from step 60, on the 16 version-1 scenes it was measured on

@@ -10,4 +10,4 @@ data:
     scenes: 384
 trainer:
   max_epochs: 3
-  val_check_interval: 192   # twice an epoch
+  val_check_interval: 0.5   # twice an epoch (a fraction, so other sizes keep working: 192 steps here)
