@@ -40,12 +40,11 @@ class KNNFeatureAggregation(nn.Module):
         pts = points.flatten(2).transpose(1, 2)  # (n, P, 3)
         ok = valid.flatten(1)  # (n, P)
         k = min(self.k, P)
-        with torch.no_grad():
-            d2 = torch.cdist(pts, pts).square()
-            d2 = d2.masked_fill(~ok[:, None, :], float("inf"))
-            idx = d2.topk(k, dim=-1, largest=False).indices  # (n, P, k)
-            nbr_ok = torch.gather(ok[:, None, :].expand(n, P, P), 2, idx) & ok[:, :, None]
-        nbr = torch.gather(pts[:, None].expand(n, P, P, 3), 2, idx[..., None].expand(n, P, k, 3))  # (n, P, k, 3)
+        with torch.no_grad():  # pixels without depth are moved far away instead of masking the (n, P, P) distances
+            far = torch.where(ok[..., None], pts, torch.full_like(pts, 1.0e4))
+            idx = torch.cdist(far, far).topk(k, dim=-1, largest=False).indices  # (n, P, k)
+            nbr_ok = torch.gather(ok, 1, idx.flatten(1)).view(n, P, k) & ok[:, :, None]
+        nbr = torch.gather(pts, 1, idx.flatten(1)[..., None].expand(n, P * k, 3)).view(n, P, k, 3)  # (n, P, k, 3)
         z = pts[..., 2]
         zmed = torch.stack([zi[oi].median() if oi.any() else zi.new_tensor(1.0) for zi, oi in zip(z, ok)])  # (n,)
         rel = (nbr - pts[:, :, None]) / self.scale  # (n, P, k, 3)
@@ -53,6 +52,5 @@ class KNNFeatureAggregation(nn.Module):
         dz_i = ((z - zmed[:, None]) / self.scale)[:, :, None].expand(n, P, k)
         x = torch.cat((rel, dz_j[..., None], dz_i[..., None]), -1) * nbr_ok[..., None]  # (n, P, k, 5)
         f = self.mlp(x.permute(0, 3, 1, 2))  # (n, C, P, k)
-        f = f.masked_fill(~nbr_ok[:, None], float("-inf")).amax(-1)
-        f = torch.where(torch.isfinite(f), f, torch.zeros_like(f))
+        f = (f * nbr_ok[:, None]).max(-1).values  # f >= 0 (ReLU): a pixel without valid neighbours gets 0
         return f.reshape(n, self.channels, R, R)
