@@ -14,6 +14,7 @@ num_hypotheses: 64        # per keypoint, handed to the PnP head
 fpn_channels: 64
 roi_size: 128             # zoom-in crop (pixels) ...
 out_size: 32              # ... and its correspondence grid (roi_size / 4)
+roi_features: crop        # crop: the backbone + FPN again on each RoI's zoom-in crop | align: the full image's FPN features on the RoI grid (RoIAlign)
 use_depth: true           # Table 4: the depth features G_d and G_l in the extractor
 depth_net: null           # run the depth net (L_d; the hypotheses' 3D points for DG-PnP) without G_d/G_l too; null = use_depth
 depth:

@@ -131,6 +131,7 @@ class DGECNExtractor(nn.Module):
         pad_scale: float = 1.5,
         mask_threshold: float = 0.5,
         symmetry_aware: bool = False,
+        roi_features: str = "crop",
     ) -> None:
         super().__init__()
         if roi_size != 4 * out_size:
@@ -143,6 +144,9 @@ class DGECNExtractor(nn.Module):
         self.roi_size, self.out_size, self.use_depth = int(roi_size), int(out_size), bool(use_depth)
         self.conf_scale, self.seg_gamma, self.min_area = float(conf_scale), float(seg_gamma), int(min_area)
         self.pad_scale, self.mask_threshold = float(pad_scale), float(mask_threshold)
+        if roi_features not in ("crop", "align"):
+            raise ValueError(f"extractor.roi_features must be crop|align, got {roi_features!r}")
+        self.roi_features_from = roi_features
         depth = dict(depth or {})
         self.depth_loss_mode = depth.pop("loss", "photometric")
         self.smoothness = float(depth.pop("smoothness", 1e-3))
@@ -218,7 +222,10 @@ class DGECNExtractor(nn.Module):
         """Full-image outputs: ``seg_logits (B, C+1, H/4, W/4)`` and, with depth, the DepthNet's."""
         rgb = batch["rgb"]
         feats = self.backbone(self._normalise(rgb))
-        out = {"seg_logits": self.seg_head(self.fpn(feats))}
+        fpn = self.fpn(feats)
+        out = {"seg_logits": self.seg_head(fpn)}
+        if self.roi_features_from == "align":
+            out["fpn"] = fpn  # (B, C, H/4, W/4): resampled on each RoI's grid by roi_features
         if self.depth_net is not None:
             out |= self.depth_net(feats, tuple(rgb.shape[-2:]))
         return out
@@ -249,8 +256,11 @@ class DGECNExtractor(nn.Module):
         points, 0 where unknown), ``mask_prob`` of its object and ``cells (R, R, 2)``."""
         idx, center, side = rois["image_index"], rois["roi_center"], rois["roi_scale"]
         n, R = idx.shape[0], self.out_size
-        crop = crop_rois(batch["rgb"], idx, center, side, self.roi_size)
-        g_r = self.fpn(self.backbone(self._normalise(crop)))  # (n, C, R, R)
+        if self.roi_features_from == "crop":
+            crop = crop_rois(batch["rgb"], idx, center, side, self.roi_size)
+            g_r = self.fpn(self.backbone(self._normalise(crop)))  # (n, C, R, R)
+        else:  # RoIAlign: the full image's stride-4 features, bilinear on the RoI's grid
+            g_r = crop_rois(image_out["fpn"], idx, center, side, R, stride=4.0)
         K_out = roi_intrinsics(batch["K"][idx], center, side, R)
         out = {"K_out": K_out, "rgb_out": crop_rois(batch["rgb"], idx, center, side, R)}
         if self.depth_net is not None:
@@ -259,7 +269,7 @@ class DGECNExtractor(nn.Module):
             valid = d[:, 0] > 0
             out["points"] = pts * valid[:, None]
         else:
-            out["points"] = torch.zeros(n, 3, R, R, device=crop.device, dtype=crop.dtype)
+            out["points"] = torch.zeros(n, 3, R, R, device=g_r.device, dtype=g_r.dtype)
         if self.use_depth:
             zmed = torch.stack([z[v].median() if v.any() else z.new_tensor(1.0) for z, v in zip(d[:, 0], valid)])
             rel = torch.cat((pts[:, :2] / zmed.view(n, 1, 1, 1), (pts[:, 2:] - zmed.view(n, 1, 1, 1)) / zmed.view(n, 1, 1, 1)), 1)
@@ -268,7 +278,7 @@ class DGECNExtractor(nn.Module):
             fused = self.fuse(torch.cat((g_r, g_d, g_l), 1))
         else:
             fused = self.fuse(g_r)
-        u = torch.arange(R, device=crop.device, dtype=crop.dtype)
+        u = torch.arange(R, device=g_r.device, dtype=g_r.dtype)
         cell = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
         if self.coords:
             fused = torch.cat((fused, (cell / R - 0.5).permute(2, 0, 1).expand(n, 2, R, R)), 1)
