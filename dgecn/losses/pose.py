@@ -36,8 +36,12 @@ def point_matching_loss(
         return (p_pred - transform(points, R_gt, t_gt)).norm(dim=-1).mean(-1)
     R_gt_s = R_gt[:, None] @ sym_R  # (N, S, 3, 3)
     t_gt_s = (R_gt[:, None] @ sym_t[..., None])[..., 0] + t_gt[:, None]
-    p_gt = transform(points[:, None], R_gt_s, t_gt_s)  # (N, S, P, 3)
-    return (p_pred[:, None] - p_gt).norm(dim=-1).mean(-1).min(dim=1).values
+    # the min's value and gradient are those of the closest equivalent pose: find it without a
+    # graph (S is 315 for a discretised continuous symmetry), then differentiate that one alone
+    with torch.no_grad():
+        best = (p_pred[:, None] - transform(points[:, None], R_gt_s, t_gt_s)).norm(dim=-1).mean(-1).argmin(dim=1)  # (N,)
+    rows = torch.arange(best.shape[0], device=best.device)
+    return (p_pred - transform(points, R_gt_s[rows, best], t_gt_s[rows, best])).norm(dim=-1).mean(-1)
 
 
 def reprojection_loss(
