@@ -183,6 +183,32 @@ def test_extractor_correspondences_contract_and_gradients(dm, batch):
     assert set(terms) == {"loss_depth", "loss_seg", "loss_kp", "loss_kp_dist", "kp_vs_centre"} and all(torch.isfinite(v) for v in terms.values())
 
 
+def test_roi_features_align_resamples_the_image_features_with_one_backbone_pass(dm, batch):
+    """``roi_features=align``: the RoIs' RGB features are the full image's FPN map on each RoI
+    grid (no second backbone pass); ``crop`` runs the backbone on every RoI's crop."""
+    torch.manual_seed(0)
+    calls = {"n": 0}
+    for mode, passes in (("crop", 2), ("align", 1)):
+        ext = DGECNExtractor(dm.objects, **{**SMALL, "roi_features": mode})
+        hook = ext.backbone.register_forward_hook(lambda *_: calls.__setitem__("n", calls["n"] + 1))
+        calls["n"] = 0
+        out = ext(batch)
+        hook.remove()
+        assert calls["n"] == passes
+        corr = ext.correspondences(out, batch)
+        assert corr.x2d.shape == (batch["inst_image"].numel(), 9, 16, 2)
+    rois = out["rois"]
+    seen = {}
+    ext.fuse.register_forward_hook(lambda m, inp, o: seen.__setitem__("g_r", inp[0][:, : SMALL["fpn_channels"]]))
+    out = ext(batch)
+    expected = crop_rois(out["image"]["fpn"], rois["image_index"], rois["roi_center"], rois["roi_scale"], 16, stride=4.0)
+    assert torch.allclose(seen["g_r"], expected)
+    ext.correspondences(out, batch).x2d.sum().backward()
+    assert ext.backbone.conv1.weight.grad.abs().sum() > 0  # L_k / L_p reach the backbone through the full image
+    with pytest.raises(ValueError, match="roi_features must be crop|align"):
+        DGECNExtractor(dm.objects, **{**SMALL, "roi_features": "pool"})
+
+
 def test_keypoint_diagnostics_are_the_training_terms_without_gradients(dm, batch):
     """val/kp_vs_centre and val/loss_kp_dist are the numbers the training logs, on the same
     outputs; a batch without masks gives none (not a 0 that reads as exact keypoints)."""
