@@ -166,6 +166,12 @@ def load_init_from(model: Any) -> None:
     states = {}
     for key, path in paths.items():
         ckpt = load_weights_file(path, f"model.init_from.{key}")
+        saved, built = ckpt.get("dgecn_parts") or {}, model.parts()
+        differ = [f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}" for k in sorted(set(saved) | set(built))
+                  if k.startswith(f"{key}.") and saved.get(k) != built.get(k)]
+        if differ:
+            raise ValueError(f"model.init_from.{key}={path}: its {key} was trained with other options ({', '.join(differ)}); "
+                             "set them as that run did")
         states[key] = ckpt.get("state_dict", ckpt)
     loaded = model.init_parts(states, {k: str(v) for k, v in paths.items()})
     log.info("initialised %s from %s", loaded, paths)

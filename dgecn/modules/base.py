@@ -461,6 +461,7 @@ class PoseModule(LightningModule, abc.ABC):
             part = getattr(self, name, None)
             if part is not None:
                 out[name] = type(part).__name__
+                out |= getattr(part, "checkpoint_options", dict)()  # options that change what the weights mean, not their shapes
         return out
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
@@ -472,8 +473,8 @@ class PoseModule(LightningModule, abc.ABC):
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         saved, built = checkpoint.get("dgecn_parts"), self.parts()
         if saved is not None and saved != built:
-            differ = ", ".join(f"{k}: checkpoint {saved.get(k)} vs config {built.get(k)}" for k in sorted(set(saved) | set(built))
-                               if saved.get(k) != built.get(k))
+            differ = ", ".join(f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}"
+                               for k in sorted(set(saved) | set(built)) if saved.get(k) != built.get(k))
             raise ValueError(f"this checkpoint was written by {saved} but the config builds {built} ({differ}); "
                              "pass the same model=, extractor= and pnp= as the run that wrote it")
         fit = checkpoint.get("dgecn_fit")
