@@ -101,29 +101,33 @@ def test_point_matching_loss_values_and_symmetry():
     assert point_matching_loss(flip, t0, eye, t0, pts, sym_R, torch.zeros(1, 2, 3)).item() == pytest.approx(0.0, abs=1e-7)
 
 
-def test_symmetric_point_matching_loss_is_the_min_over_equivalents_with_its_gradient():
-    """The loss differentiates only the closest equivalent pose: the same value and gradient as
-    the min over every symmetry (a discretised continuous one has hundreds)."""
+def test_symmetric_point_matching_loss_picks_the_equivalent_at_the_smallest_rms_distance():
+    """The closed-form pick (moments, O(S)) is the equivalent a brute-force RMS search over every
+    point picks; the loss is the mean distance to it, with its gradient, and never below the
+    min over the equivalents (a discretised continuous symmetry has hundreds)."""
     from dgecn.geometry import transform
 
     g = torch.Generator().manual_seed(0)
-    N, S, P = 4, 12, 20
+    N, S, P = 6, 40, 30
     sym_R = torch.linalg.qr(torch.randn(N, S, 3, 3, generator=g))[0]
     sym_R[:, 0] = torch.eye(3)
     sym_t = 0.01 * torch.randn(N, S, 3, generator=g)
     pts, R_gt, t_gt = 0.05 * torch.randn(N, P, 3, generator=g), torch.linalg.qr(torch.randn(N, 3, 3, generator=g))[0], torch.randn(N, 3, generator=g)
-    grads = []
-    for fn in ("loss", "min over all"):
+    R_s, t_s = R_gt[:, None] @ sym_R, (R_gt[:, None] @ sym_t[..., None])[..., 0] + t_gt[:, None]
+    out = []
+    for reference in (False, True):
         R = torch.linalg.qr(torch.randn(N, 3, 3, generator=torch.Generator().manual_seed(1)))[0].requires_grad_()
-        t = torch.randn(N, 3, generator=torch.Generator().manual_seed(2)).requires_grad_()
-        if fn == "loss":
-            value = point_matching_loss(R, t, R_gt, t_gt, pts, sym_R, sym_t)
+        t = (t_gt + 0.02 * torch.randn(N, 3, generator=torch.Generator().manual_seed(2))).requires_grad_()
+        if reference:
+            dist = (transform(pts, R, t)[:, None] - transform(pts[:, None], R_s, t_s)).norm(dim=-1)  # (N, S, P)
+            best = dist.detach().square().mean(-1).argmin(1)
+            value = dist[torch.arange(N), best].mean(-1)
+            assert (value.detach() >= dist.detach().mean(-1).min(1).values - 1e-7).all()
         else:
-            R_s, t_s = R_gt[:, None] @ sym_R, (R_gt[:, None] @ sym_t[..., None])[..., 0] + t_gt[:, None]
-            value = (transform(pts, R, t)[:, None] - transform(pts[:, None], R_s, t_s)).norm(dim=-1).mean(-1).min(1).values
+            value = point_matching_loss(R, t, R_gt, t_gt, pts, sym_R, sym_t)
         value.sum().backward()
-        grads.append((value.detach(), R.grad, t.grad))
-    for a, b in zip(*grads):
+        out.append((value.detach(), R.grad, t.grad))
+    for a, b in zip(*out):
         assert torch.allclose(a, b, atol=1e-6)
 
 

@@ -20,8 +20,10 @@ def point_matching_loss(
 ) -> torch.Tensor:
     """Mean distance of model points under the predicted and the GT pose (paper eq. L_p).
 
-    With symmetries, the GT pose is replaced by the closest equivalent one: the minimum over
-    ``(R_gt S_R, R_gt S_t + t_gt)``.
+    With symmetries, the GT pose is replaced by the closest equivalent one among
+    ``(R_gt S_R, R_gt S_t + t_gt)``: the one at the smallest RMS point distance, found in closed
+    form from the points' first and second moments (``O(S)``, not ``O(S P)``: a discretised
+    continuous symmetry has hundreds of equivalents), and the loss is the mean distance to it.
 
     Args:
         R_pred, R_gt: ``(N, 3, 3)``; t_pred, t_gt: ``(N, 3)`` metres.
@@ -36,10 +38,13 @@ def point_matching_loss(
         return (p_pred - transform(points, R_gt, t_gt)).norm(dim=-1).mean(-1)
     R_gt_s = R_gt[:, None] @ sym_R  # (N, S, 3, 3)
     t_gt_s = (R_gt[:, None] @ sym_t[..., None])[..., 0] + t_gt[:, None]
-    # the min's value and gradient are those of the closest equivalent pose: find it without a
-    # graph (S is 315 for a discretised continuous symmetry), then differentiate that one alone
-    with torch.no_grad():
-        best = (p_pred[:, None] - transform(points[:, None], R_gt_s, t_gt_s)).norm(dim=-1).mean(-1).argmin(dim=1)  # (N,)
+    with torch.no_grad():  # mean_p |A p + b|^2 = tr(A M2 A^T) + 2 b^T A m1 + |b|^2 per equivalent
+        A = R_pred[:, None] - R_gt_s  # (N, S, 3, 3)
+        b = t_pred[:, None] - t_gt_s  # (N, S, 3)
+        m1 = points.mean(1)  # (N, 3)
+        M2 = points.transpose(1, 2) @ points / points.shape[1]  # (N, 3, 3)
+        msd = ((A @ M2[:, None]) * A).sum((-2, -1)) + 2 * (b * (A @ m1[:, None, :, None])[..., 0]).sum(-1) + b.square().sum(-1)
+        best = msd.argmin(dim=1)  # (N,)
     rows = torch.arange(best.shape[0], device=best.device)
     return (p_pred - transform(points, R_gt_s[rows, best], t_gt_s[rows, best])).norm(dim=-1).mean(-1)
 
