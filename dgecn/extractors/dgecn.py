@@ -5,7 +5,8 @@ classes + background; it yields the instances at test time, no GT used) and the 
 with the DRN (two decoders, uncertain pixels removed from the depth features).
 
 Per instance (RoI): the same backbone and FPN on the ``roi_size`` zoom-in crop give the RGB
-features G_r on an ``out_size`` grid; the DRN depth of the RoI (nearest-sampled, so removed
+features G_r on an ``out_size`` grid (``roi_features=crop``), or the full image's FPN map is
+resampled on that grid (``align``: RoIAlign, one backbone pass per image); the DRN depth of the RoI (nearest-sampled, so removed
 pixels stay removed) back-projected with the RoI's intrinsics gives the depth features G_d (a
 small CNN on the RoI point cloud, relative to its median depth) and, through KFA, the local
 features G_l; a dense fusion (1x1 + 3x3 convolutions on [G_r, G_d, G_l]) feeds the
@@ -86,6 +87,11 @@ class DGECNExtractor(nn.Module):
         seg_gamma: focal loss exponent; min_area: smallest instance (stride-4 cells);
         pad_scale: RoI side = pad_scale x the predicted box's longer side.
         mask_threshold: a cell belongs to the object when its class probability exceeds this.
+        roi_features: where G_r comes from: ``crop`` runs the backbone and FPN again on each
+            RoI's ``roi_size`` zoom-in crop (CDPN / GDR-Net's dynamic zoom-in: every object at
+            one scale); ``align`` resamples the full image's stride-4 FPN features bilinearly on
+            the RoI's grid (RoIAlign, as Mask R-CNN), which skips the second backbone pass: the
+            RoIs then cost their KFA, fusion and head alone.
         symmetry_aware: the keypoint targets of a symmetric object come from its canonical
             equivalent pose (``closest_symmetric_pose``: the one closest to the camera frame),
             not from the annotated one, so they are a function of the image; the PnP head then
