@@ -6,7 +6,7 @@ dataset: synth
 root: null
 cache_dir: ${paths.data_dir}
 synth:                    # SynthParams (datamodules/synth/generate.py); ~90 s on 2 CPU cores with EGL
-  scenes: 96              # train_pbr scenes (768 images): python train.py's 4 epochs of them fit in 30 min (distinct views beat repeats)
+  scenes: 96              # train_pbr scenes (768 images): python train.py's 6 epochs of them fit in 30 min (distinct views beat repeats)
   test_scenes: 3
   val_scenes: 2
   views: 8                # static-scene camera views (neighbour views for the photometric loss) ...

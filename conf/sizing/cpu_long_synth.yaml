@@ -8,6 +8,8 @@
 data:
   synth:
     scenes: 384
+extractor:
+  roi_features: crop       # as measured (the default is align since)
 trainer:
   max_epochs: 3
   val_check_interval: 0.5   # twice an epoch (a fraction, so other sizes keep working: 192 steps here)

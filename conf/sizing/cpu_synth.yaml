@@ -11,5 +11,7 @@ data:
     version: 1
 trainer:
   max_epochs: 12
+extractor:
+  roi_features: crop     # the tables were measured with zoom-in crops (the default is align since)
 model:
   pose_from_step: 60

@@ -16,6 +16,7 @@ extractor:
   fpn_channels: 128
   roi_size: 256
   out_size: 64
+  roi_features: crop        # zoom-in crops through the backbone again (GDR-Net's dynamic zoom-in)
   depth_channels: 64
   fuse_channels: 128
   kfa:
