@@ -474,13 +474,17 @@ def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
     # loading it into a crop config (and back) is an error naming the option, not a silent mismatch
     aligned = lambda objects: DGECNExtractor(objects, **{**SMALL, "roi_features": "align"})  # noqa: E731
     align_stage = DGECN(aligned, head(), dm.objects)
-    assert align_stage.parts()["extractor.roi_features"] == "align" and "extractor.roi_features" not in stage.parts()
+    assert align_stage.parts()["extractor.roi_features"] == "align" and stage.parts()["extractor.roi_features"] == "crop"
     torch.save({"state_dict": align_stage.state_dict(), "dgecn_parts": align_stage.parts()}, tmp_path / "align.ckpt")
-    with pytest.raises(ValueError, match=r"init_from.extractor=.*align.ckpt: .*extractor.roi_features: checkpoint align vs config default"):
+    with pytest.raises(ValueError, match=r"init_from.extractor=.*align.ckpt: .*extractor.roi_features: checkpoint align vs config crop"):
         load_init_from(PnPStage(head=head(), objects=dm.objects, extractor=small, init_from={"extractor": str(tmp_path / "align.ckpt")}))
     load_init_from(PnPStage(head=head(), objects=dm.objects, extractor=aligned, init_from={"extractor": str(tmp_path / "align.ckpt")}))
-    with pytest.raises(ValueError, match=r"extractor.roi_features: checkpoint default vs config align"):
+    with pytest.raises(ValueError, match=r"extractor.roi_features: checkpoint crop vs config align"):
         align_stage.on_load_checkpoint({"dgecn_parts": stage.parts()})
+    older = {k: v for k, v in stage.parts().items() if k != "extractor.roi_features"}  # written before the option was recorded: crop
+    stage.on_load_checkpoint({"dgecn_parts": older})
+    with pytest.raises(ValueError, match=r"extractor.roi_features: checkpoint crop vs config align"):
+        align_stage.on_load_checkpoint({"dgecn_parts": older})
 
 
 def test_the_photometric_loss_at_half_size_still_prefers_the_true_depth(dm, batch):

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
 
 from dgecn.run import evaluate, train
 
@@ -449,17 +450,19 @@ def test_profiles_size_each_data_set(profile, data):
         bb = cfg.extractor.backbone
         if profile == "paper":  # the paper's ResNet-50 at full width, GDR-Net's 256-px RoIs on a 64 x 64 grid
             assert (bb.depth, bb.width, cfg.extractor.roi_size, cfg.extractor.out_size) == (50, 1.0, 256, 64)
+            assert cfg.extractor.roi_features == "crop" and base.extractor.roi_features == "align"  # the paper's zoom-in crops; RoIAlign on CPU
             assert cfg.trainer.max_epochs == (200 if data == "synth" else 40) and cfg.trainer.accelerator == "gpu"
         elif profile == "cpu_long":
-            assert bb.name == "efficientnet_lite0" and "depth" not in bb and cfg.extractor == base.extractor  # the default's backbone
-            if data == "synth":
+            assert bb.name == "efficientnet_lite0" and "depth" not in bb  # the default's backbone
+            if data == "synth":  # ... with the zoom-in crops it was measured with
+                assert OmegaConf.to_container(cfg.extractor, resolve=True) == {**OmegaConf.to_container(base.extractor, resolve=True), "roi_features": "crop"}
                 assert (cfg.data.synth.scenes, cfg.trainer.max_epochs, cfg.trainer.val_check_interval) == (384, 3, 0.5)  # distinct views over repeats (README)
             else:  # no cpu_long sizing for the BOP datasets yet
                 assert cfg == base
         elif data == "synth":  # Table 1's first stage on synth: 12 epochs, L_p from step 60, on the 16 version-1 scenes it was measured on
             assert (cfg.trainer.max_epochs, cfg.model.pose_from_step) == (12, 60)
             assert (cfg.data.synth.scenes, cfg.data.synth.version) == (16, 1) and (base.data.synth.scenes, base.data.synth.version) == (96, 2)
-            assert cfg.extractor == base.extractor
+            assert OmegaConf.to_container(cfg.extractor, resolve=True) == {**OmegaConf.to_container(base.extractor, resolve=True), "roi_features": "crop"}  # the tables were measured with zoom-in crops
         else:  # the defaults are the CPU sizes
             assert cfg == base
     elif profile == "cpu_long":  # no cpu_long sizing for the sphere: the defaults

@@ -192,11 +192,14 @@ class DGECNExtractor(nn.Module):
         outputs = 3 * num_groups * (len(ids) if class_aware else 1)
         self.corr_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels), nn.Conv2d(fuse_channels, outputs, 1))
 
+    #: what a checkpoint written before an option was recorded means by it
+    legacy_checkpoint_options = {"extractor.roi_features": "crop"}
+
     def checkpoint_options(self) -> dict[str, str]:
         """Options that change what the weights mean but not their shapes, recorded in every
-        checkpoint (``parts``) so that loading one with another value is an error, not a silent
-        mismatch; only where they differ from the default, so older checkpoints still load."""
-        return {} if self.roi_features_from == "crop" else {"extractor.roi_features": self.roi_features_from}
+        checkpoint (``parts``) so that loading one with another value is an error naming the
+        option, not a silent mismatch."""
+        return {"extractor.roi_features": self.roi_features_from}
 
     # ------------------------------------------------------------------ helpers
     def _normalise(self, rgb: torch.Tensor) -> torch.Tensor:

@@ -464,6 +464,16 @@ class PoseModule(LightningModule, abc.ABC):
                 out |= getattr(part, "checkpoint_options", dict)()  # options that change what the weights mean, not their shapes
         return out
 
+    def saved_parts(self, saved: Mapping[str, str]) -> dict[str, str]:
+        """A checkpoint's ``dgecn_parts`` with the options it predates filled in with what they
+        meant then (each part's ``legacy_checkpoint_options``)."""
+        legacy: dict[str, str] = {}
+        for name in ("extractor", "head"):
+            part = getattr(self, name, None)
+            if part is not None and saved.get(name) == type(part).__name__:
+                legacy |= getattr(part, "legacy_checkpoint_options", {})
+        return {**legacy, **saved}
+
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["dgecn_parts"] = self.parts()
         # a resumed fit continues the curve: metrics.json's val history and val/elapsed_s's clock
@@ -472,6 +482,7 @@ class PoseModule(LightningModule, abc.ABC):
 
     def on_load_checkpoint(self, checkpoint: dict) -> None:
         saved, built = checkpoint.get("dgecn_parts"), self.parts()
+        saved = None if saved is None else self.saved_parts(saved)
         if saved is not None and saved != built:
             differ = ", ".join(f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}"
                                for k in sorted(set(saved) | set(built)) if saved.get(k) != built.get(k))
