@@ -166,7 +166,8 @@ def load_init_from(model: Any) -> None:
     states = {}
     for key, path in paths.items():
         ckpt = load_weights_file(path, f"model.init_from.{key}")
-        saved, built = model.saved_parts(ckpt.get("dgecn_parts") or {}), model.parts()
+        recorded = ckpt.get("dgecn_parts")  # a plain state dict records nothing to check
+        saved, built = (model.saved_parts(recorded), model.parts()) if recorded else ({}, {})
         differ = [f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}" for k in sorted(set(saved) | set(built))
                   if k.startswith(f"{key}.") and saved.get(k) != built.get(k)]
         if differ:
