@@ -487,7 +487,7 @@ class PoseModule(LightningModule, abc.ABC):
             differ = ", ".join(f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}"
                                for k in sorted(set(saved) | set(built)) if saved.get(k) != built.get(k))
             raise ValueError(f"this checkpoint was written by {saved} but the config builds {built} ({differ}); "
-                             "pass the same model=, extractor= and pnp= as the run that wrote it")
+                             "pass the same model=, extractor= and pnp= (and the options named) as the run that wrote it")
         fit = checkpoint.get("dgecn_fit")
         if fit is not None and getattr(self, "_trainer", None) is not None and self.trainer.state.fn == TrainerFn.FITTING:  # resuming, not testing a checkpoint
             self.val_history = [dict(r) for r in fit["val_history"]]
