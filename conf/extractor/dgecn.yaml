@@ -16,8 +16,8 @@ roi_size: 128             # zoom-in crop (pixels) ...
 out_size: 32              # ... and its correspondence grid (roi_size / 4)
 roi_features: align       # align: the full image's FPN features resampled on the RoI grid (RoIAlign, one backbone pass) | crop: the
                           # backbone + FPN again on each RoI's zoom-in crop (the paper's sizes, profile=paper). On 2 CPU cores align
-                          # halves the RoIs' cost (a step 3.6 -> 2.6 s before L_p): python train.py 27.8 % ADD(-S)@0.1d in 30 min against
-                          # crop's 18.4 % (docs/dgecn_synth_measurements.md); profile=cpu|cpu_long on synth keep crop, as measured
+                          # halves the RoIs' cost (a step 3.6 -> 2.6 s before L_p): python train.py 31.2 % ADD(-S)@0.1d in 25.5 min against
+                          # crop's 18.4 % in 28 (docs/dgecn_synth_measurements.md); profile=cpu|cpu_long on synth keep crop, as measured
 use_depth: true           # Table 4: the depth features G_d and G_l in the extractor
 depth_net: null           # run the depth net (L_d; the hypotheses' 3D points for DG-PnP) without G_d/G_l too; null = use_depth
 depth:
