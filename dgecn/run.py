@@ -160,6 +160,8 @@ def load_backbone_weights(model: Any) -> None:
 
 def load_init_from(model: Any) -> None:
     """Initialise the parts named in ``model.init_from`` from those runs' checkpoints."""
+    from .modules.base import parts_differences
+
     paths = getattr(model, "init_from", None) or {}
     if not paths:
         return
@@ -168,8 +170,7 @@ def load_init_from(model: Any) -> None:
         ckpt = load_weights_file(path, f"model.init_from.{key}")
         recorded = ckpt.get("dgecn_parts")  # a plain state dict records nothing to check
         saved, built = (model.saved_parts(recorded), model.parts()) if recorded else ({}, {})
-        differ = [f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}" for k in sorted(set(saved) | set(built))
-                  if k.startswith(f"{key}.") and saved.get(k) != built.get(k)]
+        differ = parts_differences(saved, built, prefix=f"{key}.")
         if differ:
             raise ValueError(f"model.init_from.{key}={path}: its {key} was trained with other options ({', '.join(differ)}); "
                              "set them as that run did")

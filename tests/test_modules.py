@@ -10,10 +10,21 @@ import torch
 from datamodules.sphere import SphereDataModule
 from datamodules.evaluate_bop import evaluate_bop_results
 from dgecn.modules import PnPStage, pose_targets
+from dgecn.modules.base import parts_differences
 from dgecn.pnp import PointNetPnP
 
 from .conftest import ROOT
 from .synth_fixture import tiny_synth_root
+
+
+def test_parts_differences_names_each_changed_or_missing_key_sorted_and_filters_by_prefix():
+    saved = {"model": "DGECN", "extractor": "DGECNExtractor", "extractor.roi_features": "crop", "head": "DGPnP"}
+    built = {"model": "DGECN", "extractor": "DGECNExtractor", "extractor.roi_features": "align", "head": "PatchPnP", "head.groups": "9"}
+    assert parts_differences(saved, built) == ["extractor.roi_features: checkpoint crop vs config align",
+                                               "head: checkpoint DGPnP vs config PatchPnP",
+                                               "head.groups: checkpoint default vs config 9"]
+    assert parts_differences(saved, built, prefix="head.") == ["head.groups: checkpoint default vs config 9"]
+    assert parts_differences(saved, dict(saved)) == []
 
 
 class NaNEvery(PnPStage):

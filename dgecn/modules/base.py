@@ -27,7 +27,7 @@ from ..metrics import MEDIAN_KEYS, PART_KEYS, PoseMetrics
 from ..objects import ObjectModel, ObjectTable
 from ..pnp.base import PoseEstimate
 
-__all__ = ["PoseModule", "PoseTargets", "build_part", "pose_targets"]
+__all__ = ["PoseModule", "PoseTargets", "build_part", "parts_differences", "pose_targets"]
 
 
 def _plain(x: Any) -> Any:
@@ -101,6 +101,14 @@ def pose_targets(batch: dict) -> PoseTargets:
         corr = batch["corr"]
         return PoseTargets(corr.obj_id, corr.K, batch["R_gt"], batch["t_gt"])
     raise KeyError(f"a batch needs 'inst' (BOP data) or 'corr' (a correspondence benchmark); got keys {sorted(batch)}")
+
+
+def parts_differences(saved: Mapping[str, str], built: Mapping[str, str], prefix: str = "") -> list[str]:
+    """The entries of two ``dgecn_parts`` records (a checkpoint's, the config's) that differ,
+    each as ``"key: checkpoint A vs config B"`` (``default`` where one side lacks the key),
+    sorted by key; only the keys that start with ``prefix`` when it is given."""
+    return [f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}"
+            for k in sorted(set(saved) | set(built)) if k.startswith(prefix) and saved.get(k) != built.get(k)]
 
 
 def _flatten_names(tree: Mapping, option: str, prefix: str = "") -> dict[str, float]:
@@ -484,8 +492,7 @@ class PoseModule(LightningModule, abc.ABC):
         saved, built = checkpoint.get("dgecn_parts"), self.parts()
         saved = None if saved is None else self.saved_parts(saved)
         if saved is not None and saved != built:
-            differ = ", ".join(f"{k}: checkpoint {saved.get(k, 'default')} vs config {built.get(k, 'default')}"
-                               for k in sorted(set(saved) | set(built)) if saved.get(k) != built.get(k))
+            differ = ", ".join(parts_differences(saved, built))
             raise ValueError(f"this checkpoint was written by {saved} but the config builds {built} ({differ}); "
                              "pass the same model=, extractor= and pnp= (and the options named) as the run that wrote it")
         fit = checkpoint.get("dgecn_fit")
