@@ -9,7 +9,7 @@ data:
   synth:
     scenes: 384
 extractor:
-  roi_features: crop       # as measured (the default is align since)
+  roi_features: crop       # align (the 30-min default) scored 35.0 % here at 4 epochs (1536 steps, 82 min): its rotation falls behind
 trainer:
   max_epochs: 3
   val_check_interval: 0.5   # twice an epoch (a fraction, so other sizes keep working: 192 steps here)
