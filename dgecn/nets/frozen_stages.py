@@ -5,12 +5,14 @@ the most generic ones of an ImageNet backbone."""
 
 from __future__ import annotations
 
+import abc
+
 from torch import nn
 
 __all__ = ["FrozenStagesMixin"]
 
 
-class FrozenStagesMixin:
+class FrozenStagesMixin(abc.ABC):
     """For an ``nn.Module`` backbone with a stem and four output stages (C2..C5).
 
     The backbone defines ``stages() -> [stem, stage1, stage2, stage3, stage4]``, each a list of
@@ -27,8 +29,9 @@ class FrozenStagesMixin:
 
     frozen_stages: int = -1
 
-    def stages(self) -> list[list[nn.Module]]:  # pragma: no cover - each backbone defines it
-        raise NotImplementedError
+    @abc.abstractmethod
+    def stages(self) -> list[list[nn.Module]]:
+        """``[stem, stage 1, .., stage 4]``, each a list of the backbone's modules."""
 
     def frozen_modules(self) -> list[nn.Module]:
         """The modules ``frozen_stages`` freezes, stem first."""
