@@ -207,8 +207,6 @@ def test_roi_features_align_resamples_the_image_features_with_one_backbone_pass(
     assert ext.backbone.conv1.weight.grad.abs().sum() > 0  # L_k / L_p reach the backbone through the full image
     with pytest.raises(ValueError, match="roi_features must be crop|align"):
         DGECNExtractor(dm.objects, **{**SMALL, "roi_features": "pool"})
-    with pytest.raises(ValueError, match=r"frozen_stages=1 would freeze randomly initialised layers: set extractor\.backbone\.weights"):
-        DGECNExtractor(dm.objects, **{**SMALL, "backbone": {**SMALL["backbone"], "frozen_stages": 1}})
 
 
 def test_keypoint_diagnostics_are_the_training_terms_without_gradients(dm, batch):

@@ -137,37 +137,3 @@ def test_efficientnet_lite0_loads_the_packaged_imagenet_weights_strictly(tmp_pat
         build_backbone("vgg")
     with pytest.raises(ValueError, match=r"efficientnet_lite0 takes no \['width'\]"):
         build_backbone("efficientnet_lite0", width=0.5)
-
-
-@pytest.mark.parametrize("name", ["resnet", "efficientnet_lite0"])
-def test_frozen_stages_keep_weights_and_batchnorm_statistics_and_stop_the_gradient(name):
-    from dgecn.nets import build_backbone
-
-    kw = {"depth": 18, "width": 0.25} if name == "resnet" else {}
-    torch.manual_seed(0)
-    net = build_backbone(name, frozen_stages=1, **kw).train()
-    frozen = net.frozen_modules()
-    stem_and_stage1 = [net._conv_stem, net._bn0, *net._blocks[:3]] if name == "efficientnet_lite0" else [net.conv1, net.bn1, net.layer1]
-    assert frozen == stem_and_stage1
-    frozen_params = {id(p) for m in frozen for p in m.parameters()}
-    assert frozen_params and all(not p.requires_grad for m in frozen for p in m.parameters())
-    assert all(p.requires_grad for p in net.parameters() if id(p) not in frozen_params)
-    assert all(not m.training for f in frozen for m in f.modules()) and net.training
-    bns = [m for f in frozen for m in f.modules() if isinstance(m, torch.nn.BatchNorm2d)]
-    stats = [m.running_mean.clone() for m in bns]
-    before = {k: v.clone() for k, v in net.state_dict().items()}
-    feats = net(torch.rand(2, 3, 64, 64))
-    sum(f.mean() for f in feats).backward()
-    assert all(torch.equal(s, m.running_mean) for s, m in zip(stats, bns))  # eval mode: no statistics update
-    later_bn = next(m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d) and id(m.weight) not in frozen_params)
-    assert not torch.equal(later_bn.running_mean, before[next(k for k, v in net.named_modules() if v is later_bn) + ".running_mean"])
-    assert all(p.grad is None for m in frozen for p in m.parameters())
-    assert all(p.grad is not None for p in net.parameters() if id(p) not in frozen_params)
-    net.train()  # a later train() call keeps them frozen
-    assert all(not m.training for f in frozen for m in f.modules())
-    assert build_backbone(name, **kw).frozen_modules() == []  # the default (-1) freezes nothing
-    everything = build_backbone(name, frozen_stages=4, **kw)
-    assert len(everything.frozen_modules()) == sum(len(s) for s in everything.stages()) and not any(p.requires_grad for p in everything.parameters())
-    with pytest.raises(ValueError, match=r"frozen_stages must be in -1\.\.4.*got 5"):
-        build_backbone(name, frozen_stages=5, **kw)
-

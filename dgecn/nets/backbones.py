@@ -1,7 +1,7 @@
 """The backbone choice (``extractor.backbone.name``): ResNet-18/34/50 or EfficientNet-Lite0.
 
-Both return ``[C2, C3, C4, C5]`` at strides 4, 8, 16, 32 and expose ``channels``,
-``load_pretrained_state_dict(state, source)`` and ``frozen_stages`` (``FrozenStagesMixin``); ``dgecn.run.load_backbone_weights`` does the
+Both return ``[C2, C3, C4, C5]`` at strides 4, 8, 16, 32 and expose ``channels`` and
+``load_pretrained_state_dict(state, source)``; ``dgecn.run.load_backbone_weights`` does the
 file I/O (the method code does none).
 """
 
@@ -20,13 +20,13 @@ BACKBONES = ("resnet", "efficientnet_lite0")
 
 
 def build_backbone(name: str = "resnet", **kwargs: Any) -> nn.Module:
-    """``resnet`` takes ``depth``, ``width``, ``channels_last`` and ``frozen_stages``;
-    ``efficientnet_lite0`` takes no size arguments (its pretrained weights fix them;
-    ``extractor/backbone=efficientnet_lite0`` has none), only ``channels_last`` and ``frozen_stages``."""
+    """``resnet`` takes ``depth``, ``width`` and ``channels_last``; ``efficientnet_lite0`` takes no
+    size arguments (its pretrained weights fix them; ``extractor/backbone=efficientnet_lite0``
+    has none), only ``channels_last``."""
     if name == "resnet":
         return ResNet(**kwargs)
     if name == "efficientnet_lite0":
-        extra = sorted(set(kwargs) - {"channels_last", "frozen_stages"})
+        extra = sorted(set(kwargs) - {"channels_last"})
         if extra:
             raise ValueError(f"extractor.backbone: efficientnet_lite0 takes no {extra} (choose it with extractor/backbone=efficientnet_lite0)")
         return EfficientNetLite0(**kwargs)

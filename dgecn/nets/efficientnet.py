@@ -24,7 +24,6 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from .frozen_stages import FrozenStagesMixin
 from .resnet import load_backbone_state
 
 __all__ = ["EfficientNetLite0", "LITE0_BLOCKS"]
@@ -70,16 +69,13 @@ class MBConv(nn.Module):
         return y + x if self.skip else y
 
 
-class EfficientNetLite0(FrozenStagesMixin, nn.Module):
+class EfficientNetLite0(nn.Module):
     """EfficientNet-Lite0 features: ``forward(x (B,3,H,W)) -> [C2, C3, C4, C5]`` at strides
     4, 8, 16, 32.
 
     Args:
         channels_last: run in the NHWC memory format (the same values; on CPU the depthwise
             convolutions' forward + backward took 21 % less time, 34 RoIs of 128 px, 2 threads).
-        frozen_stages: -1 trains all; 0 freezes the stem, k the stem and stages 1..k (stage 1:
-            blocks 0-2, to stride 4; 2: blocks 3-4; 3: blocks 5-10; 4: blocks 11-15), see
-            ``FrozenStagesMixin``.
 
     Attributes:
         channels: ``(24, 40, 112, 320)``; strides: ``(4, 8, 16, 32)``.
@@ -87,7 +83,7 @@ class EfficientNetLite0(FrozenStagesMixin, nn.Module):
 
     strides = (4, 8, 16, 32)
 
-    def __init__(self, channels_last: bool = True, frozen_stages: int = -1) -> None:
+    def __init__(self, channels_last: bool = True) -> None:
         super().__init__()
         self.channels_last = bool(channels_last)
         self._conv_stem = SameConv2d(3, 32, 3, 2, bias=False)
@@ -110,12 +106,6 @@ class EfficientNetLite0(FrozenStagesMixin, nn.Module):
                 nn.init.kaiming_normal_(m.weight, mode="fan_out")
         if self.channels_last:  # the depthwise convolutions are faster in NHWC on CPU
             self.to(memory_format=torch.channels_last)
-        self.freeze_stages(frozen_stages)
-
-    def stages(self) -> list[list[nn.Module]]:
-        """``[stem, stage 1..4]``: the stem conv + BN, then the blocks up to each output tap."""
-        ends = (-1, *self._taps)
-        return [[self._conv_stem, self._bn0]] + [list(self._blocks[a + 1 : b + 1]) for a, b in zip(ends[:-1], ends[1:])]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         if self.channels_last:

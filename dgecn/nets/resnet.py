@@ -18,8 +18,6 @@ from collections.abc import Mapping
 import torch
 from torch import nn
 
-from .frozen_stages import FrozenStagesMixin
-
 __all__ = ["ResNet", "BasicBlock", "Bottleneck", "RESNET_LAYERS", "BackboneWeightsError", "load_backbone_state"]
 
 
@@ -108,15 +106,13 @@ RESNET_LAYERS: dict[int, tuple[type[nn.Module], tuple[int, int, int, int]]] = {
 }
 
 
-class ResNet(FrozenStagesMixin, nn.Module):
+class ResNet(nn.Module):
     """ResNet backbone: ``forward(x (B,3,H,W)) -> [C2, C3, C4, C5]`` at strides 4, 8, 16, 32.
 
     Args:
         depth: 18, 34 or 50.
         width: channel multiplier (1 = torchvision's sizes).
         channels_last: run in the NHWC memory format (the same values).
-        frozen_stages: -1 trains all; 0 freezes the stem (``conv1``, ``bn1``), k the stem and
-            ``layer1..k`` (mmdetection's meaning), see ``FrozenStagesMixin``.
 
     Attributes:
         channels: the four stages' output channels; strides: ``(4, 8, 16, 32)``.
@@ -124,7 +120,7 @@ class ResNet(FrozenStagesMixin, nn.Module):
 
     strides = (4, 8, 16, 32)
 
-    def __init__(self, depth: int = 18, width: float = 1.0, channels_last: bool = False, frozen_stages: int = -1) -> None:
+    def __init__(self, depth: int = 18, width: float = 1.0, channels_last: bool = False) -> None:
         super().__init__()
         if depth not in RESNET_LAYERS:
             raise ValueError(f"extractor.backbone.depth must be one of {sorted(RESNET_LAYERS)}, got {depth}")
@@ -156,11 +152,6 @@ class ResNet(FrozenStagesMixin, nn.Module):
         self.channels_last = bool(channels_last)
         if self.channels_last:
             self.to(memory_format=torch.channels_last)
-        self.freeze_stages(frozen_stages)
-
-    def stages(self) -> list[list[nn.Module]]:
-        """``[stem, layer1, .., layer4]``."""
-        return [[self.conv1, self.bn1]] + [[getattr(self, f"layer{i}")] for i in range(1, 5)]
 
     def forward(self, x: torch.Tensor) -> list[torch.Tensor]:
         if self.channels_last:

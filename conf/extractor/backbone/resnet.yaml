@@ -4,4 +4,3 @@ depth: 18               # 18 | 34 | 50
 width: 0.5              # channel multiplier (1 = torchvision; profile=paper)
 weights: null           # a local torchvision ResNet state-dict file (.pth), loaded strictly (needs width 1)
 channels_last: false     # NHWC memory format (the same values)
-frozen_stages: -1       # -1 trains all | 0 freezes the stem | k the stem + stages 1..k (pretrained weights and BatchNorm statistics kept; needs weights)
