@@ -2,6 +2,7 @@
 the extractor's correspondences and the composite module."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -485,6 +486,30 @@ def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
     stage.on_load_checkpoint({"dgecn_parts": older})
     with pytest.raises(ValueError, match=r"extractor.roi_features: checkpoint crop vs config align"):
         align_stage.on_load_checkpoint({"dgecn_parts": older})
+
+
+def test_experiment_depth_refit_trains_the_depth_decoders_alone(dm):
+    """``experiment=depth_refit`` freezes every part but ``extractor.depth_net`` (the backbone
+    too), trains L_d on the GT depth, and needs the trained run's checkpoint for both parts."""
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+    from omegaconf.errors import InterpolationToMissingValueError
+
+    conf = str(Path(__file__).resolve().parents[1] / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        cfg = compose("train", overrides=["experiment=depth_refit", "refit_from=run.ckpt", "paths.output_dir=unused"])
+        unset = compose("train", overrides=["experiment=depth_refit", "paths.output_dir=unused"])
+    with pytest.raises(InterpolationToMissingValueError, match="Missing mandatory value: refit_from"):
+        OmegaConf.to_container(unset.model.init_from, resolve=True, throw_on_missing=True)
+    assert cfg.model.init_from.extractor == cfg.model.init_from.head == "run.ckpt" and cfg.extractor.depth.loss == "supervised"
+    assert cfg.model.lambdas.depth > 0 and cfg.model.lambdas.seg == cfg.model.lambdas.kp == cfg.model.lambdas.pose == 0
+    model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
+    trainable = {n for n, p in model.named_parameters() if p.requires_grad}
+    depth_net = {n for n, _ in model.named_parameters() if n.startswith("extractor.depth_net.")}
+    assert depth_net and trainable == depth_net
+    model.train()
+    assert model.extractor.depth_net.training and not model.extractor.backbone.training and not model.head.training
 
 
 def test_the_photometric_loss_at_half_size_still_prefers_the_true_depth(dm, batch):

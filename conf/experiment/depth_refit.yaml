@@ -1,0 +1,38 @@
+# @package _global_
+# Refit a trained DGECN's depth decoders (D_A, D_B) on GT depth, everything else frozen, and test
+# the whole network again. The paper's DRN learns its depth from the neighbour views alone; on
+# synth that depth is what holds the pose back (docs/dgecn_synth_measurements.md, 2026-12-18):
+# profile=cpu_long x 4 epochs scored 37.5 % ADD(-S)@0.1d, the same weights with the GT depth map
+# put in 54.1 %, and this refit (384 steps, ~9 min on 2 cores) 43.8 %. The training split needs
+# GT depth (synth and BOP's PBR images have it). The run's own options must match the trained
+# run's (here profile=cpu_long, which sized it):
+#   python train.py experiment=depth_refit profile=cpu_long refit_from=outputs/RUN/checkpoints/last.ckpt
+defaults:
+  - override /data: synth
+  - override /extractor: dgecn
+  - override /model: dgecn
+task_name: depth_refit
+refit_from: ???           # the trained DGECN run's checkpoint (its extractor and head)
+extractor:
+  depth:
+    loss: supervised      # L_d on the GT depth only
+model:
+  init_from:
+    extractor: ${refit_from}
+    head: ${refit_from}
+  freeze:                 # every part but extractor.depth_net (its decoders; the backbone stays too)
+    - extractor.backbone
+    - extractor.fpn
+    - extractor.seg_head
+    - extractor.depth_feat
+    - extractor.kfa
+    - extractor.fuse
+    - extractor.corr_head
+    - head
+  lambdas:                # only L_d trains; the frozen parts' terms would cost time for no gradient
+    depth: 1.0
+    seg: 0.0
+    kp: 0.0
+    pose: 0.0
+trainer:
+  max_epochs: 1
