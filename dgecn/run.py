@@ -76,6 +76,18 @@ def check_override_keys(cfg: DictConfig) -> None:
         )
 
 
+def check_required(cfg: DictConfig) -> None:
+    """Fail at start, naming it, on a setting the config leaves to the command line (``???``:
+    ``data.root`` of ``data=lmo``, ``refit_from`` of ``experiment=depth_refit``), instead of
+    deep inside instantiation under the name of whichever key interpolates it."""
+    from omegaconf.errors import MissingMandatoryValue
+
+    try:
+        OmegaConf.to_container(cfg, resolve=False, throw_on_missing=True)
+    except MissingMandatoryValue as e:
+        raise ValueError(f"{e.full_key} has no value (??? in its config): set it on the command line, {e.full_key}=...") from None
+
+
 def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     """Seed, then instantiate datamodule, model, callbacks, loggers and trainer.
 
@@ -84,6 +96,7 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     are passed in here.
     """
     check_override_keys(cfg)
+    check_required(cfg)
     _single_console_logging()
     if cfg.get("seed") is not None:
         L.seed_everything(cfg.seed, workers=True)

@@ -44,6 +44,16 @@ def test_an_added_top_level_key_nothing_reads_fails_at_start():
     assert "'+extractr=pvnet' adds the key 'extractr'" in p.stderr and "'extractor'" in p.stderr
 
 
+@pytest.mark.parametrize("overrides, key", [(["data=lmo"], "data.root"), (["experiment=depth_refit"], "refit_from")])
+def test_a_setting_left_to_the_command_line_fails_at_start_by_name(overrides, key):
+    from dgecn.run import build
+
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[*overrides, "paths.output_dir=unused"])
+    with pytest.raises(ValueError, match=rf"^{key} has no value \(\?\?\? in its config\): set it on the command line, {key}=\.\.\.$"):
+        build(cfg)
+
+
 @pytest.mark.parametrize(
     "kw, key",
     [({"batch_size": -1}, "data.batch_size must be >= 1"), ({"batch_size": 2.5}, "data.batch_size must be an integer"),
