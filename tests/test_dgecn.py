@@ -488,6 +488,26 @@ def test_init_from_stage_checkpoints_and_freeze(dm, batch, tmp_path):
         align_stage.on_load_checkpoint({"dgecn_parts": older})
 
 
+def test_test_depth_gt_puts_the_gt_depth_where_known_and_names_what_is_missing(dm, batch):
+    from dgecn.modules.dgecn import with_gt_depth
+
+    gt = batch["depth"]
+    assert batch["has_depth"].all() and (gt > 0).any() and (gt == 0).any()  # the fixture has pixels without GT depth
+    drn = torch.full_like(gt, 7.0)
+    has = batch["has_depth"].clone()
+    has[0] = False  # an image of the batch without GT depth keeps the DRN's everywhere
+    out = with_gt_depth({"depth": drn, "seg_logits": torch.zeros(1)}, {**batch, "has_depth": has})
+    known = (gt > 0) & has.view(-1, 1, 1, 1)
+    assert torch.equal(out["depth"][known], gt[known]) and (out["depth"][~known] == 7.0).all()
+    assert out["seg_logits"] is not None and torch.equal(drn, torch.full_like(gt, 7.0))  # the other outputs kept, the input untouched
+    with pytest.raises(ValueError, match="this extractor has none"):
+        with_gt_depth({"seg_logits": torch.zeros(1)}, batch)
+    with pytest.raises(ValueError, match="needs GT depth in the evaluated split"):
+        with_gt_depth({"depth": drn}, {k: v for k, v in batch.items() if k != "depth"})
+    with pytest.raises(ValueError, match="model.test_depth must be pred or gt, got 'oracle'"):
+        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_depth="oracle")
+
+
 def test_experiment_depth_refit_trains_the_depth_decoders_alone(dm):
     """``experiment=depth_refit`` freezes every part but ``extractor.depth_net`` (the backbone
     too), trains L_d on the GT depth, and needs the trained run's checkpoint for both parts."""

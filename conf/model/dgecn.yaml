@@ -14,6 +14,7 @@ lambdas:
 pose_from_step: 200
 pose_grad_x2d: true        # L_p's gradient reaches the hypotheses' 2D positions (the keypoints); false: they learn from L_k alone
 test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) | file (data.detections)
+test_depth: pred          # pred (the DRN) | gt: val/test read the GT depth map where known (the pose a perfect depth net would give)
 loss_num_points: 500
 init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)
   depth: null              # the backbone + depth net

@@ -32,6 +32,18 @@ def match_instances(t_image: torch.Tensor, t_obj: torch.Tensor, p_image: torch.T
     return torch.where(same.any(1), best, torch.full_like(best, -1))
 
 
+def with_gt_depth(image_out: dict[str, torch.Tensor], batch: dict) -> dict[str, torch.Tensor]:
+    """``image_out`` with its ``depth (B, 1, H, W)`` metres replaced by the batch's GT depth where
+    that is known (> 0, in images with ``has_depth``); the DRN's elsewhere (``model.test_depth=gt``)."""
+    if "depth" not in image_out:
+        raise ValueError("model.test_depth=gt replaces the extractor's depth map, and this extractor has none (extractor.depth_net=false?)")
+    if "depth" not in batch or not bool(batch["has_depth"].any()):
+        raise ValueError("model.test_depth=gt needs GT depth in the evaluated split (BOP depth/ images); this batch has none")
+    gt = batch["depth"].to(image_out["depth"])
+    known = (gt > 0) & batch["has_depth"].view(-1, 1, 1, 1)
+    return {**image_out, "depth": torch.where(known, gt, image_out["depth"])}
+
+
 class DGECN(PoseModule):
     """Image to pose: an extractor (``extractor=dgecn``) and a PnP head, trained end to end.
 
@@ -40,6 +52,9 @@ class DGECN(PoseModule):
     GT ones (``gt``, to isolate the pose stage) or the boxes of a BOP detections file
     (``file``, with ``data.detections=PATH``; as BOP's default detections). Every instance of an image goes through one
     forward. A GT instance with no predicted instance of its object counts as a failure.
+    ``test_depth=gt`` puts the GT depth map in place of the DRN's wherever the GT is known (the
+    extractor's depth features and the hypotheses' 3D points then see exact depth): the pose
+    the network would reach with a perfect depth network.
 
     Args:
         extractor: the extractor, or a partial of it called with ``objects`` (its config is a
@@ -52,6 +67,7 @@ class DGECN(PoseModule):
         pose_from_step: L_p is added from this training step on (the head first sees
             correspondences that have started to make sense).
         test_instances: ``pred``, ``gt`` or ``file``.
+        test_depth: ``pred`` (the DRN's depth) or ``gt`` (validation and test read the GT depth).
         pose_grad_x2d: L_p's gradient reaches the sparse hypotheses' 2D positions, so the keypoint
             head learns from L_p as from L_k (the paper's end to end). ``False`` detaches them:
             L_p trains the head and, through the hypotheses' features (their confidences),
@@ -68,6 +84,7 @@ class DGECN(PoseModule):
         pose_from_step: int = 0,
         test_instances: str = "pred",
         pose_grad_x2d: bool = True,
+        test_depth: str = "pred",
         **base,
     ) -> None:
         super().__init__(objects, **base)
@@ -88,7 +105,9 @@ class DGECN(PoseModule):
             self.lambdas["pose"] = 0.0
         if test_instances not in ("pred", "gt", "file"):
             raise ValueError(f"model.test_instances must be pred, gt or file, got {test_instances!r}")
-        self.test_instances, self.pose_from_step = test_instances, int(pose_from_step)
+        if test_depth not in ("pred", "gt"):
+            raise ValueError(f"model.test_depth must be pred or gt, got {test_depth!r}")
+        self.test_instances, self.test_depth, self.pose_from_step = test_instances, test_depth, int(pose_from_step)
         self.pose_grad_x2d = bool(pose_grad_x2d)
         self.freeze(self.freeze_names)
 
@@ -155,6 +174,8 @@ class DGECN(PoseModule):
         if self.test_instances != "pred" or "rgb" not in batch or "K" not in batch:
             self._check_batch(batch)
         image_out = self.extractor.forward_image(batch) if image_out is None else image_out
+        if self.test_depth == "gt":
+            image_out = with_gt_depth(image_out, batch)
         if self.test_instances == "gt":
             rois = self.extractor.gt_rois(batch)
         elif self.test_instances == "file":
