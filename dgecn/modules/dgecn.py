@@ -36,7 +36,7 @@ def with_gt_depth(image_out: dict[str, torch.Tensor], batch: dict) -> dict[str, 
     """``image_out`` with its ``depth (B, 1, H, W)`` metres replaced by the batch's GT depth where
     that is known (> 0, in images with ``has_depth``); the DRN's elsewhere (``model.test_depth=gt``)."""
     if "depth" not in image_out:
-        raise ValueError("model.test_depth=gt replaces the extractor's depth map, and this extractor has none (extractor.depth_net=false?)")
+        raise ValueError("model.test_depth=gt replaces the extractor's depth map, and this extractor has none (it runs no depth net: extractor.use_depth=false without extractor.depth_net=true)")
     if "depth" not in batch or not bool(batch["has_depth"].any()):
         raise ValueError("model.test_depth=gt needs GT depth in the evaluated split (BOP depth/ images); this batch has none")
     gt = batch["depth"].to(image_out["depth"])
