@@ -11,5 +11,5 @@ data:
 extractor:
   roi_features: crop       # align (the 30-min default) scored 35.0 % here at 4 epochs (1536 steps, 82 min): its rotation falls behind
 trainer:
-  max_epochs: 3
+  max_epochs: 3             # 4 (1536 steps, 78 min) scored 37.5 % on the same 341: more steps stop paying; the DRN depth limits
   val_check_interval: 0.5   # twice an epoch (a fraction, so other sizes keep working: 192 steps here)
