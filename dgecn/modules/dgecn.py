@@ -32,6 +32,11 @@ def match_instances(t_image: torch.Tensor, t_obj: torch.Tensor, p_image: torch.T
     return torch.where(same.any(1), best, torch.full_like(best, -1))
 
 
+def known_gt_depth(batch: dict) -> torch.Tensor:
+    """``(B, 1, H, W)`` bool: the pixels with a GT depth (> 0, in images with ``has_depth``)."""
+    return (batch["depth"] > 0) & batch["has_depth"].view(-1, 1, 1, 1)
+
+
 def with_gt_depth(image_out: dict[str, torch.Tensor], batch: dict) -> dict[str, torch.Tensor]:
     """``image_out`` with its ``depth (B, 1, H, W)`` metres replaced by the batch's GT depth where
     that is known (> 0, in images with ``has_depth``); the DRN's elsewhere (``model.test_depth=gt``)."""
@@ -40,8 +45,7 @@ def with_gt_depth(image_out: dict[str, torch.Tensor], batch: dict) -> dict[str, 
     if "depth" not in batch or not bool(batch["has_depth"].any()):
         raise ValueError("model.test_depth=gt needs GT depth in the evaluated split (BOP depth/ images); this batch has none")
     gt = batch["depth"].to(image_out["depth"])
-    known = (gt > 0) & batch["has_depth"].view(-1, 1, 1, 1)
-    return {**image_out, "depth": torch.where(known, gt, image_out["depth"])}
+    return {**image_out, "depth": torch.where(known_gt_depth(batch), gt, image_out["depth"])}
 
 
 class DGECN(PoseModule):
@@ -124,7 +128,7 @@ class DGECN(PoseModule):
         targets = pose_targets(batch)
         if "depth" in image_out and batch["has_depth"].any():
             gt = batch["depth"]
-            m = (gt > 0) & (image_out["depth"] > 0) & batch["has_depth"].view(-1, 1, 1, 1)
+            m = known_gt_depth(batch) & (image_out["depth"] > 0)
             if m.any():
                 abs_rel = ((image_out["depth"][m] - gt[m]).abs() / gt[m]).mean()
                 self.log("val/depth_abs_rel", abs_rel, batch_size=int(targets.obj_id.shape[0]))
