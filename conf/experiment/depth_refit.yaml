@@ -3,14 +3,11 @@
 # the whole network again. The paper's DRN learns its depth from the neighbour views alone; on
 # synth that depth is what holds the pose back (docs/dgecn_synth_measurements.md, 2026-12-18):
 # profile=cpu_long x 4 epochs scored 37.5 % ADD(-S)@0.1d, the same weights with the GT depth map
-# put in (model.test_depth=gt) 54.1 %, and this refit (384 steps, ~9 min on 2 cores) 43.8 %. The training split needs
-# GT depth (synth and BOP's PBR images have it). The run's own options must match the trained
-# run's (here profile=cpu_long, which sized it):
+# put in (model.test_depth=gt) 54.1 %, and this refit (384 steps, ~9 min on 2 cores) 43.8 %.
+# The training split needs GT depth (synth and BOP's PBR images have it). It keeps the default
+# data=synth extractor=dgecn model=dgecn; the run's own options must match the trained run's
+# (here profile=cpu_long, which sized it; data=lmo data.root=... for an LM-O run):
 #   python train.py experiment=depth_refit profile=cpu_long refit_from=outputs/RUN/checkpoints/last.ckpt
-defaults:
-  - override /data: synth
-  - override /extractor: dgecn
-  - override /model: dgecn
 task_name: depth_refit
 refit_from: ???           # the trained DGECN run's checkpoint (its extractor and head)
 extractor:
