@@ -12,7 +12,7 @@ from datamodules.bop import BOPDataModule
 from datamodules.crops import crop_affine, crop_image
 from dgecn.extractors import DGECNExtractor
 from dgecn.geometry import crop_rois, roi_cell_to_image, roi_intrinsics
-from dgecn.losses import focal_loss, keypoint_error_vs_centre, keypoint_loss, photometric_loss
+from dgecn.losses import focal_loss, keypoint_error_vs_centre, keypoint_loss, photometric_loss, supervised_depth_loss
 from dgecn.modules import DGECN, match_instances, pose_targets
 from dgecn.nets import KNNFeatureAggregation, drn_refine, instances_from_segmentation
 from dgecn.pnp import DGPnP, RansacEPnP
@@ -544,6 +544,40 @@ def test_the_photometric_loss_at_half_size_still_prefers_the_true_depth(dm, batc
     assert loss(1.0) < 0.5 * min(loss(0.85), loss(1.15))
     with pytest.raises(ValueError, match="photometric_scale"):
         DGECNExtractor(dm.objects, **{**SMALL, "depth": {"photometric_scale": 0.0}})
+
+
+def test_supervised_depth_loss_weights_the_pixels_with_gt_depth():
+    """Mean |log d - log gt| over the pixels with GT depth in images that have it; a weight map
+    makes it the weighted mean (log 2 on a pixel of weight 3, 0 on one of weight 1: 3/4 log 2)."""
+    gt = torch.tensor([[1.0, 1.0], [0.0, 2.0]]).view(1, 1, 2, 2).repeat(2, 1, 1, 1)
+    d = torch.tensor([[2.0, 1.0], [5.0, 2.0]]).view(1, 1, 2, 2).repeat(2, 1, 1, 1)
+    has = torch.tensor([True, False])
+    assert supervised_depth_loss(d, gt, has).item() == pytest.approx(np.log(2) / 3)  # pixel (1, 0) has no GT
+    w = torch.tensor([[3.0, 1.0], [1.0, 0.0]]).view(1, 1, 2, 2).repeat(2, 1, 1, 1)
+    assert supervised_depth_loss(d, gt, has, w).item() == pytest.approx(3 * np.log(2) / 4)
+    assert supervised_depth_loss(d, gt, torch.tensor([False, False])).item() == 0
+
+
+def test_depth_object_weight_counts_the_objects_pixels_more(dm, batch):
+    """``extractor.depth.object_weight``: the same depth error costs more on the objects' visible
+    pixels than on the background; at 1 they count alike, and an error on the background alone
+    costs less when the objects weigh more."""
+    gt = batch["depth"].clone()
+    on_obj = (batch["seg"] > 0)[:, None] & (gt > 0)
+    assert on_obj.any() and ((gt > 0) & ~on_obj).any()
+    wrong_obj, wrong_bg = torch.where(on_obj, gt * 1.2, gt), torch.where(on_obj | (gt == 0), gt, gt * 1.2)
+    wrong_obj[gt == 0], wrong_bg[gt == 0] = 1.0, 1.0
+
+    def loss(weight, d):
+        ext = DGECNExtractor(dm.objects, **{**SMALL, "depth": {"min_depth": 0.2, "max_depth": 1.2, "loss": "supervised", "object_weight": weight}})
+        return ext._depth_loss({"depth_a": d, "depth_b": d, "disp_a": 1 / d, "disp_b": 1 / d}, batch).item()
+
+    frac = on_obj.sum().item() / (gt > 0).sum().item()
+    assert loss(1.0, wrong_obj) == pytest.approx(frac * np.log(1.2), rel=1e-4)
+    assert loss(10.0, wrong_obj) == pytest.approx(10 * frac / (10 * frac + 1 - frac) * np.log(1.2), rel=1e-4)
+    assert loss(10.0, wrong_bg) < loss(1.0, wrong_bg)
+    with pytest.raises(ValueError, match="object_weight"):
+        DGECNExtractor(dm.objects, **{**SMALL, "depth": {"object_weight": 0.0}})
 
 
 def test_perfect_keypoint_maps_give_the_gt_pose_through_the_whole_correspondence_path(dm, batch):

@@ -138,6 +138,7 @@ def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_
     if extractor == "dgecn":
         assert "train/loss_depth" in fit_train
         assert 0 < m["fit"]["last_val"]["val/depth_abs_rel"] < 10  # the DRN depth against synth's GT depth
+        assert 0 < m["fit"]["last_val"]["val/depth_abs_rel_obj"] < 10  # ... on the objects' visible pixels
     else:  # PVNet, SegDriven, GDR-Net: no depth network (PVNet: the vector loss; GDR-Net: xyz, mask, regions)
         assert "train/loss_depth" not in fit_train and ("train/loss_vec" in fit_train) == (extractor == "pvnet")
         assert ("train/loss_xyz" in fit_train) == (extractor == "gdrnet")

@@ -28,6 +28,7 @@ depth:
   loss: photometric       # photometric (self-supervised, neighbour views) | supervised (GT depth) | both
   smoothness: 1.0e-3      # edge-aware smoothness weight (Monodepth2)
   photometric_scale: 0.5  # the photometric loss at half the image size (its cost /4; 1 = full size)
+  object_weight: 1.0      # supervised/both: the objects' pixels (visible masks) weigh this x the background's in the GT-depth term
 kfa:
   k: 8
   channels: 32

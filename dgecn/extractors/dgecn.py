@@ -74,7 +74,9 @@ class DGECNExtractor(nn.Module):
         depth: ``DepthNet`` arguments plus ``loss`` (photometric | supervised | both),
             ``smoothness`` (its weight, Monodepth2's 1e-3) and ``photometric_scale`` (the
             photometric loss at this fraction of the image size, with the intrinsics scaled;
-            0.5 quarters its cost, the largest part of a CPU training step).
+            0.5 quarters its cost, the largest part of a CPU training step), ``object_weight``
+            (the supervised term's weight of the objects' pixels, from the visible masks, against
+            the background's 1: the pose reads the depth on the objects alone).
         kfa: ``KNNFeatureAggregation`` arguments.
         depth_channels, fuse_channels: widths of G_d and the fused feature.
         coords: append each cell's RoI coordinates (x, y in [-0.5, 0.5]) to the fused feature
@@ -157,6 +159,9 @@ class DGECNExtractor(nn.Module):
         self.depth_loss_mode = depth.pop("loss", "photometric")
         self.smoothness = float(depth.pop("smoothness", 1e-3))
         self.photometric_scale = float(depth.pop("photometric_scale", 1.0))
+        self.depth_object_weight = float(depth.pop("object_weight", 1.0))
+        if self.depth_object_weight <= 0:
+            raise ValueError(f"extractor.depth.object_weight must be > 0 (1 = the objects' pixels count as the background's), got {self.depth_object_weight}")
         if not 0 < self.photometric_scale <= 1:
             raise ValueError(f"extractor.depth.photometric_scale must be in (0, 1], got {self.photometric_scale}")
         if self.depth_loss_mode not in ("photometric", "supervised", "both"):
@@ -396,6 +401,10 @@ class DGECNExtractor(nn.Module):
             sx, sy = size[1] / batch["rgb"].shape[-1], size[0] / batch["rgb"].shape[-2]
             A = torch.tensor([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]], dtype=K.dtype, device=K.device)
             K = A @ K  # pixel centres: u' = s (u + 0.5) - 0.5
+        weight = None
+        if self.depth_object_weight != 1 and self.depth_loss_mode != "photometric":
+            on_object = (batch["seg"] > 0) & batch["has_seg"].view(-1, 1, 1)
+            weight = 1 + (self.depth_object_weight - 1) * on_object[:, None].to(img["depth_a"].dtype)
         for k in ("a", "b"):
             depth, disp = img[f"depth_{k}"], img[f"disp_{k}"]
             if self.depth_loss_mode in ("photometric", "both"):
@@ -404,7 +413,7 @@ class DGECNExtractor(nn.Module):
                 total = total + photometric_loss(rgb, d, K, nbr, batch["neighbours_T"], batch["neighbours_valid"]) \
                     + self.smoothness * smoothness_loss(q, rgb)
             if self.depth_loss_mode in ("supervised", "both"):
-                total = total + supervised_depth_loss(depth, batch["depth"], batch["has_depth"])
+                total = total + supervised_depth_loss(depth, batch["depth"], batch["has_depth"], weight)
         return total / 2
 
     # ---------------------------------------------------------- correspondences

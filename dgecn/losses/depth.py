@@ -103,9 +103,16 @@ def smoothness_loss(disp: torch.Tensor, rgb: torch.Tensor) -> torch.Tensor:
     return (dx * torch.exp(-ix)).mean() + (dy * torch.exp(-iy)).mean()
 
 
-def supervised_depth_loss(depth: torch.Tensor, gt: torch.Tensor, has_gt: torch.Tensor) -> torch.Tensor:
-    """Mean ``|log depth - log gt|`` over pixels with GT depth (images with ``has_gt (B,)``), scalar."""
+def supervised_depth_loss(depth: torch.Tensor, gt: torch.Tensor, has_gt: torch.Tensor, weight: torch.Tensor | None = None) -> torch.Tensor:
+    """Mean ``|log depth - log gt|`` over pixels with GT depth (images with ``has_gt (B,)``), scalar.
+
+    ``weight (B, 1, H, W)``, optional: each pixel's weight in the mean (e.g. more on the objects
+    than on the background they stand on); ``None`` = every pixel alike."""
     m = (gt > 0) & has_gt.view(-1, 1, 1, 1)
     if not m.any():
         return (depth * 0).sum()
-    return (depth[m].clamp_min(1e-6).log() - gt[m].log()).abs().mean()
+    err = (depth[m].clamp_min(1e-6).log() - gt[m].log()).abs()
+    if weight is None:
+        return err.mean()
+    w = weight.to(err).expand_as(depth)[m]
+    return (w * err).sum() / w.sum().clamp_min(1e-12)

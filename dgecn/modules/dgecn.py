@@ -121,7 +121,8 @@ class DGECN(PoseModule):
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
         """The pose metrics, ``val/depth_abs_rel`` (mean |d - d_gt| / d_gt of the DRN depth
-        where both are known), from one pass of the full-image network, and the extractor's
+        where both are known) and ``val/depth_abs_rel_obj`` (the same on the objects' visible
+        pixels, the ones the pose reads), from one pass of the full-image network, and the extractor's
         ``keypoint_diagnostics`` on the GT RoIs (``val/kp_vs_centre``, ``val/loss_kp_dist``)."""
         self._check_batch(batch)
         image_out = self.extractor.forward_image(batch)
@@ -129,9 +130,12 @@ class DGECN(PoseModule):
         if "depth" in image_out and batch["has_depth"].any():
             gt = batch["depth"]
             m = known_gt_depth(batch) & (image_out["depth"] > 0)
+            rel = (image_out["depth"] - gt).abs() / gt.clamp_min(1e-6)
             if m.any():
-                abs_rel = ((image_out["depth"][m] - gt[m]).abs() / gt[m]).mean()
-                self.log("val/depth_abs_rel", abs_rel, batch_size=int(targets.obj_id.shape[0]))
+                self.log("val/depth_abs_rel", rel[m].mean(), batch_size=int(targets.obj_id.shape[0]))
+            on_object = m & ((batch["seg"] > 0) & batch["has_seg"].view(-1, 1, 1))[:, None]
+            if on_object.any():  # where the pose reads it: the objects' visible pixels
+                self.log("val/depth_abs_rel_obj", rel[on_object].mean(), batch_size=int(targets.obj_id.shape[0]))
         self._update(self.val_metrics, self.estimate(batch, image_out), targets)
         if getattr(self.extractor, "keypoint_cells", False):  # L_k and kp_vs_centre on the GT RoIs (no zoom-in jitter)
             rois = self.extractor.gt_rois(batch)
