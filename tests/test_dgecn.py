@@ -576,8 +576,10 @@ def test_depth_object_weight_counts_the_objects_pixels_more(dm, batch):
     assert loss(1.0, wrong_obj) == pytest.approx(frac * np.log(1.2), rel=1e-4)
     assert loss(10.0, wrong_obj) == pytest.approx(10 * frac / (10 * frac + 1 - frac) * np.log(1.2), rel=1e-4)
     assert loss(10.0, wrong_bg) < loss(1.0, wrong_bg)
-    with pytest.raises(ValueError, match="object_weight"):
-        DGECNExtractor(dm.objects, **{**SMALL, "depth": {"object_weight": 0.0}})
+    with pytest.raises(ValueError, match="object_weight must be > 0"):
+        DGECNExtractor(dm.objects, **{**SMALL, "depth": {"loss": "supervised", "object_weight": 0.0}})
+    with pytest.raises(ValueError, match="loss=photometric has none"):  # it would be ignored
+        DGECNExtractor(dm.objects, **{**SMALL, "depth": {"object_weight": 10.0}})
 
 
 def test_perfect_keypoint_maps_give_the_gt_pose_through_the_whole_correspondence_path(dm, batch):

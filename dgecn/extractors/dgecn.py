@@ -166,6 +166,9 @@ class DGECNExtractor(nn.Module):
             raise ValueError(f"extractor.depth.photometric_scale must be in (0, 1], got {self.photometric_scale}")
         if self.depth_loss_mode not in ("photometric", "supervised", "both"):
             raise ValueError(f"extractor.depth.loss must be photometric|supervised|both, got {self.depth_loss_mode!r}")
+        if self.depth_object_weight != 1 and self.depth_loss_mode == "photometric":
+            raise ValueError(f"extractor.depth.object_weight={self.depth_object_weight:g} weighs the supervised depth term, "
+                             "and extractor.depth.loss=photometric has none: set loss=supervised|both or object_weight=1")
         self.register_buffer("obj_ids", torch.tensor(ids, dtype=torch.long), persistent=False)
         lut = torch.zeros(max(ids) + 1, dtype=torch.long)
         lut[torch.tensor(ids)] = torch.arange(1, len(ids) + 1)
