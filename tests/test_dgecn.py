@@ -670,3 +670,85 @@ def test_test_instances_from_a_bop_detections_file(root, dm, tmp_path):
     (tmp_path / "bad.json").write_text(json.dumps([{"scene_id": 0, "image_id": 0, "category_id": 1, "score": 1, "bbox": [0, 0, -3, 4]}]))
     with pytest.raises(bop_io.BOPFormatError, match=r"bad\.json.*w, h > 0"):
         BOPDataModule(root=str(root), detections=str(tmp_path / "bad.json"))
+
+
+# ------------------------------------------------------------- RoI depth head
+def test_roi_depth_refine_starts_from_the_drn_depth_and_reads_the_rois_scale(dm, batch):
+    """``extractor.roi_depth=refine``: each cell's depth is the DRN's times ``exp(r)``; at the
+    head's zero start that is the DRN's depth (its RoI median where the DRN removed the cell),
+    and the hypotheses' 3D points are those depths back-projected on their cells."""
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "roi_depth": "refine", "depth": {**SMALL["depth"], "tau": 0.02}})
+    out = ext(batch)
+    rois, z = out["rois"], out["roi"]["roi_depth"]
+    d = crop_rois(out["image"]["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], 16, mode="nearest")
+    kept = d > 0
+    assert kept.any() and (~kept).any()  # the DRN removed some cells at this tau
+    assert torch.allclose(z[kept], d[kept])
+    zmed = torch.stack([di[k].median() for di, k in zip(d, kept)])
+    assert torch.allclose(z, torch.where(kept, z, zmed.view(-1, 1, 1, 1)))
+    assert torch.allclose(out["roi"]["points"][:, 2:3], z, rtol=1e-5)
+    corr = ext.correspondences(out, batch)
+    assert (corr.feat[..., 2][corr.valid] > 0).all()  # no cell is unknown any more
+    # the scale the head reads: the depth at which the diameter spans the RoI
+    f = batch["K"][rois["image_index"]][:, 0, 0]  # fx = fy on synth
+    diam = torch.tensor([dm.objects[int(o)].diameter for o in rois["obj_id"]])
+    assert torch.allclose(ext.scale_depth(rois, out["roi"]["K_out"]), diam * f / rois["roi_scale"], rtol=1e-5)
+
+
+def test_roi_depth_loss_is_the_log_error_on_the_objects_visible_cells_and_trains_the_head(dm, batch):
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "roi_depth": "refine"})
+    out = ext(batch)
+    terms = ext.losses(out, batch)
+    rois = out["rois"]
+    gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], 16, mode="nearest")[:, 0]
+    m = ext.gt_mask_cells(batch, rois) & (gt > 0)
+    assert m.sum() > 20
+    by_hand = (out["roi"]["roi_depth"][:, 0][m].log() - gt[m].log()).abs().mean()
+    assert terms["loss_roi_depth"].item() == pytest.approx(by_hand.item(), rel=1e-5)
+    ext.zero_grad()
+    terms["loss_roi_depth"].backward()
+    assert ext.roi_depth_head[-1].bias.grad.abs().sum() > 0
+    assert ext.depth_net.decoder_a.out[1].weight.grad is None  # the DRN is trained by L_d alone
+    # the per-object log-correction that is right on the median cell lowers it
+    with torch.no_grad():
+        ratio = (gt / out["roi"]["roi_depth"][:, 0]).log()
+        for o in rois["obj_id"].unique():
+            sel = (rois["obj_id"] == o)[:, None, None] & m
+            ext.roi_depth_head[-1].bias[int(ext.class_of[o]) - 1] = ratio[sel].median().clamp(-1, 1)
+        better = ext.losses(ext(batch), batch)["loss_roi_depth"]
+    assert better.item() < 0.8 * terms["loss_roi_depth"].item()
+
+
+def test_roi_depth_refine_reads_the_gt_depth_under_test_depth_gt_and_its_errors(dm, batch):
+    from dgecn.extractors import SegDrivenExtractor
+    from dgecn.modules.dgecn import with_gt_depth
+
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "roi_depth": "refine"}).eval()
+    with torch.no_grad():
+        ext.roi_depth_head[-1].bias.fill_(0.5)  # a refinement that moves every cell
+        img = with_gt_depth(ext.forward_image(batch), batch)
+        rois = ext.gt_rois(batch)
+        roi = ext.forward_rois(batch, img, rois)
+    gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], 16, mode="nearest")
+    known = gt > 0
+    assert known.any() and (~known).any()
+    assert torch.allclose(roi["points"][:, 2:3][known], gt[known], rtol=1e-5)
+    assert torch.allclose(roi["points"][:, 2:3][~known], roi["roi_depth"][~known], rtol=1e-5)
+    with pytest.raises(ValueError, match="extractor.roi_depth must be drn\\|refine, got 'lidar'"):
+        DGECNExtractor(dm.objects, **{**SMALL, "roi_depth": "lidar"})
+    with pytest.raises(ValueError, match="roi_depth=refine refines the depth network's depth"):
+        DGECNExtractor(dm.objects, **{**SMALL, "roi_depth": "refine", "use_depth": False})
+    with pytest.raises(ValueError, match="SegDrivenExtractor has no depth"):
+        SegDrivenExtractor(dm.objects, **{**SMALL, "roi_depth": "refine"})
+
+
+def test_the_module_weighs_the_roi_depth_term_by_its_lambda(dm, batch):
+    torch.manual_seed(0)
+    model = DGECN(lambda objects: DGECNExtractor(objects, **{**SMALL, "roi_depth": "refine"}), RansacEPnP(), dm.objects,
+                  lambdas={"kp": 0.1, "roi_depth": 0.5})
+    terms = model.training_losses(batch)
+    expect = terms["loss_depth"] + terms["loss_seg"] + 0.1 * terms["loss_kp"] + 0.5 * terms["loss_roi_depth"]
+    assert torch.allclose(terms["loss"], expect)

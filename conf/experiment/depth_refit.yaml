@@ -31,5 +31,6 @@ model:
     seg: 0.0
     kp: 0.0
     pose: 0.0
+    roi_depth: 0.0
 trainer:
   max_epochs: 1

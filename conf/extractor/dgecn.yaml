@@ -18,6 +18,8 @@ roi_features: align       # align: the full image's FPN features resampled on th
                           # backbone + FPN again on each RoI's zoom-in crop (the paper's sizes, profile=paper). On 2 CPU cores align
                           # halves the RoIs' cost (a step 3.6 -> 2.6 s before L_p): python train.py 31.2 % ADD(-S)@0.1d in 25.5 min against
                           # crop's 18.4 % in 28 (docs/dgecn_synth_measurements.md); profile=cpu|cpu_long on synth keep crop, as measured
+roi_depth: drn            # drn: the hypotheses' 3D points from the DRN depth (the paper) | refine: that depth x exp(r), r per cell from
+                          # a head on the fused RoI features + log(DRN median / (diameter x f / roi_scale)), trained on the GT depth (model.lambdas.roi_depth)
 use_depth: true           # Table 4: the depth features G_d and G_l in the extractor
 depth_net: null           # run the depth net (L_d; the hypotheses' 3D points for DG-PnP) without G_d/G_l too; null = use_depth
 depth:

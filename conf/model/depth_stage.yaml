@@ -8,3 +8,4 @@ lambdas:
   seg: 0.0
   kp: 0.0
   pose: 0.0
+  roi_depth: 0.0

@@ -94,6 +94,18 @@ class DGECNExtractor(nn.Module):
             one scale); ``align`` resamples the full image's stride-4 FPN features bilinearly on
             the RoI's grid (RoIAlign, as Mask R-CNN), which skips the second backbone pass: the
             RoIs then cost their KFA, fusion and head alone.
+        roi_depth: where the hypotheses' camera-frame 3D points (``points``, what DG-PnP and
+            ``pnp.translation=depth`` read) get their depth: ``drn``, the depth network's map
+            sampled on the RoI grid (the paper); ``refine``, that depth refined per cell by a
+            small head on the fused RoI features, ``z = z_drn x exp(r)`` (removed cells start from
+            the RoI's median DRN depth), which also reads ``log(z_med / z_scale)``: the DRN's
+            median depth against the depth at which the object's diameter spans the RoI,
+            ``z_scale = diameter x f / roi_scale`` (GDR-Net's scale-invariant depth: on the
+            zoom-in every object is at one scale, so how it fills the RoI tells its distance).
+            Trained on the GT depth of the object's visible cells (``loss_roi_depth``, log-L1;
+            the training split needs GT depth). Our addition, not the paper's: the full-image
+            depth's error on the objects is what holds the pose back on synth
+            (docs/dgecn_synth_measurements.md). The DRN depth still gives G_d and G_l.
         symmetry_aware: the keypoint targets of a symmetric object come from its canonical
             equivalent pose (``closest_symmetric_pose``: the one closest to the camera frame),
             not from the annotated one, so they are a function of the image; the PnP head then
@@ -104,11 +116,13 @@ class DGECNExtractor(nn.Module):
     dense_x3d = False
     #: ``forward_rois`` gives per-cell keypoints (``kp_cells``), which ``keypoint_diagnostics`` reads
     keypoint_cells = True
+    #: ``roi_depth=refine`` is available (the subclasses without depth keep ``drn``)
+    supports_roi_depth = True
 
     @property
     def gives_depth_points(self) -> bool:
         """``Correspondences.feat`` holds each hypothesis' camera-frame point from the depth
-        network (what ``pnp.translation=depth`` reads)."""
+        network, refined by the RoI depth head with ``roi_depth=refine`` (what ``pnp.translation=depth`` reads)."""
         return self.depth_net is not None
 
     @property
@@ -140,6 +154,7 @@ class DGECNExtractor(nn.Module):
         mask_threshold: float = 0.5,
         symmetry_aware: bool = False,
         roi_features: str = "crop",
+        roi_depth: str = "drn",
     ) -> None:
         super().__init__()
         if roi_size != 4 * out_size:
@@ -155,6 +170,11 @@ class DGECNExtractor(nn.Module):
         if roi_features not in ("crop", "align"):
             raise ValueError(f"extractor.roi_features must be crop|align, got {roi_features!r}")
         self.roi_features_from = roi_features
+        if roi_depth not in ("drn", "refine"):
+            raise ValueError(f"extractor.roi_depth must be drn|refine, got {roi_depth!r}")
+        if roi_depth != "drn" and not self.supports_roi_depth:
+            raise ValueError(f"extractor.roi_depth={roi_depth} is DGECN's RoI depth head; {type(self).__name__} has no depth (roi_depth must be drn)")
+        self.roi_depth = roi_depth
         depth = dict(depth or {})
         self.depth_loss_mode = depth.pop("loss", "photometric")
         self.smoothness = float(depth.pop("smoothness", 1e-3))
@@ -174,6 +194,7 @@ class DGECNExtractor(nn.Module):
         lut[torch.tensor(ids)] = torch.arange(1, len(ids) + 1)
         self.register_buffer("class_of", lut, persistent=False)  # obj_id -> class (0 = background)
         self.register_buffer("keypoints", torch.stack([objects[i].keypoints[:num_groups].float() for i in ids]), persistent=False)
+        self.register_buffer("diameters", torch.tensor([float(objects[i].diameter) for i in ids]), persistent=False)  # (O,) metres
         self.register_buffer("centres", torch.stack([objects[i].keypoints[-1].float() for i in ids]), persistent=False)  # (O, 3): the last keypoint
         self.symmetry_aware = bool(symmetry_aware)
         sym_R, sym_t = stack_symmetries(objects, ids)
@@ -192,6 +213,8 @@ class DGECNExtractor(nn.Module):
         if use_depth and not run_depth:
             raise ValueError("extractor.use_depth=true needs the depth network: extractor.depth_net must not be false")
         self.depth_net = DepthNet(self.backbone.channels, **depth) if run_depth else None
+        if roi_depth == "refine" and not run_depth:
+            raise ValueError("extractor.roi_depth=refine refines the depth network's depth: it needs extractor.use_depth=true or extractor.depth_net=true")
         self.kfa = KNNFeatureAggregation(**dict(kfa or {})) if use_depth else None
         self.depth_feat = nn.Sequential(_conv_bn(4, depth_channels), _conv_bn(depth_channels, depth_channels)) if use_depth else None
         fused_in = fpn_channels + (depth_channels + self.kfa.channels if use_depth else 0)
@@ -199,6 +222,11 @@ class DGECNExtractor(nn.Module):
         self.coords, self.class_aware = bool(coords), bool(class_aware)
         outputs = 3 * num_groups * (len(ids) if class_aware else 1)
         self.corr_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels), nn.Conv2d(fuse_channels, outputs, 1))
+        if roi_depth == "refine":  # one log-correction per cell (per object when class-aware), from 0 (= the DRN's depth)
+            self.roi_depth_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords + 1, depth_channels),
+                                                nn.Conv2d(depth_channels, len(ids) if class_aware else 1, 1))
+            nn.init.zeros_(self.roi_depth_head[-1].weight)
+            nn.init.zeros_(self.roi_depth_head[-1].bias)
 
     #: what a checkpoint written before an option was recorded means by it
     legacy_checkpoint_options = {"extractor.roi_features": "crop"}
@@ -265,13 +293,34 @@ class DGECNExtractor(nn.Module):
     def head_outputs(self, fused: torch.Tensor, rois: dict) -> torch.Tensor:
         """``corr_head`` on the fused features, the slice of each RoI's object when class-aware:
         ``(n, K, R, R)`` with ``K`` outputs per object."""
-        n, R = fused.shape[0], self.out_size
-        raw = self.corr_head(fused)
-        if self.class_aware:  # the slice of each RoI's object
-            per_obj = raw.shape[1] // self.obj_ids.numel()
-            cls = (self.class_of[rois["obj_id"]] - 1).view(n, 1, 1, 1, 1).expand(n, 1, per_obj, R, R)
-            raw = raw.view(n, -1, per_obj, R, R).gather(1, cls)[:, 0]
-        return raw
+        return self.class_slice(self.corr_head(fused), rois)
+
+    def class_slice(self, raw: torch.Tensor, rois: dict) -> torch.Tensor:
+        """``raw (n, O x K, R, R)`` -> ``(n, K, R, R)``: each RoI's object's slice when
+        ``class_aware`` (``raw`` unchanged otherwise)."""
+        if not self.class_aware:
+            return raw
+        n, R = raw.shape[0], raw.shape[-1]
+        per_obj = raw.shape[1] // self.obj_ids.numel()
+        cls = (self.class_of[rois["obj_id"]] - 1).view(n, 1, 1, 1, 1).expand(n, 1, per_obj, R, R)
+        return raw.view(n, -1, per_obj, R, R).gather(1, cls)[:, 0]
+
+    def scale_depth(self, rois: dict, K_out: torch.Tensor) -> torch.Tensor:
+        """``(n,)`` metres: the depth at which each RoI's object's diameter spans the RoI,
+        ``diameter x f / roi_scale`` (``f / roi_scale`` is the RoI grid's focal length over its
+        side, ``K_out (n, 3, 3)`` in grid pixels)."""
+        f_over_side = 0.5 * (K_out[:, 0, 0] + K_out[:, 1, 1]) / self.out_size
+        return self.diameters[self.class_of[rois["obj_id"]] - 1] * f_over_side
+
+    def refined_depth(self, fused: torch.Tensor, rois: dict, K_out: torch.Tensor, d: torch.Tensor, zmed: torch.Tensor) -> torch.Tensor:
+        """``(n, 1, R, R)`` metres: ``roi_depth=refine``'s per-cell depth, the DRN's ``d (n, 1, R,
+        R)`` (0 = removed: the RoI's median ``zmed (n,)`` there) times ``exp(r)``, ``r`` from the
+        fused features and ``log(zmed / scale_depth)``, clamped to +-1."""
+        n, R = d.shape[0], self.out_size
+        c = (zmed / self.scale_depth(rois, K_out)).log().view(n, 1, 1, 1).expand(n, 1, R, R)
+        r = self.class_slice(self.roi_depth_head(torch.cat((fused, c), 1)), rois)  # (n, 1, R, R)
+        base = torch.where(d > 0, d, zmed.view(n, 1, 1, 1))
+        return base * torch.exp(r.clamp(-1.0, 1.0))
 
     def roi_features(self, batch: dict, image_out: dict, rois: dict) -> dict[str, torch.Tensor]:
         """The fused RoI features ``fused (n, C, R, R)`` (with the cells' coordinates when
@@ -291,10 +340,10 @@ class DGECNExtractor(nn.Module):
             pts = backproject(d, K_out)  # (n, 3, R, R)
             valid = d[:, 0] > 0
             out["points"] = pts * valid[:, None]
+            zmed = torch.stack([z[v].median() if v.any() else z.new_tensor(1.0) for z, v in zip(d[:, 0], valid)])
         else:
             out["points"] = torch.zeros(n, 3, R, R, device=g_r.device, dtype=g_r.dtype)
         if self.use_depth:
-            zmed = torch.stack([z[v].median() if v.any() else z.new_tensor(1.0) for z, v in zip(d[:, 0], valid)])
             rel = torch.cat((pts[:, :2] / zmed.view(n, 1, 1, 1), (pts[:, 2:] - zmed.view(n, 1, 1, 1)) / zmed.view(n, 1, 1, 1)), 1)
             g_d = self.depth_feat(torch.cat((rel * valid[:, None], valid[:, None].to(rel)), 1))
             g_l = self.kfa(pts, valid)
@@ -306,6 +355,13 @@ class DGECNExtractor(nn.Module):
         if self.coords:
             fused = torch.cat((fused, (cell / R - 0.5).permute(2, 0, 1).expand(n, 2, R, R)), 1)
         out["fused"], out["cells"] = fused, cell
+        if self.roi_depth == "refine":
+            out["roi_depth"] = self.refined_depth(fused, rois, K_out, d, zmed)
+            z = out["roi_depth"].detach()  # trained by loss_roi_depth alone, as the DRN's by L_d
+            if "depth_gt_known" in image_out:  # model.test_depth=gt: the exact depth wherever it is known
+                known = crop_rois(image_out["depth_gt_known"].to(z), idx, center, side, R, mode="nearest") > 0.5
+                z = torch.where(known, crop_rois(image_out["depth"], idx, center, side, R, mode="nearest"), z)
+            out["points"] = backproject(z, K_out)
         prob = image_out["seg_logits"].softmax(1)
         cls = self.class_of[rois["obj_id"]]
         mask_prob = crop_rois(prob, idx, center, side, R, stride=4.0)  # (n, C+1, R, R); the map is at stride 4
@@ -321,8 +377,8 @@ class DGECNExtractor(nn.Module):
 
     # ------------------------------------------------------------------ losses
     def losses(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
-        """Unweighted terms ``loss_depth`` (with depth), ``loss_seg``, ``loss_kp`` (L_k + the
-        confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
+        """Unweighted terms ``loss_depth`` (with depth), ``loss_seg``, ``loss_roi_depth`` (with
+        ``roi_depth=refine``), ``loss_kp`` (L_k + the confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
         diagnostic ``kp_vs_centre`` (``keypoint_error_vs_centre``: about 1 while the head only
         knows where the object is, not how it is turned)."""
         img, roi, rois = outputs["image"], outputs["roi"], outputs["rois"]
@@ -330,6 +386,8 @@ class DGECNExtractor(nn.Module):
         if self.depth_net is not None:
             terms["loss_depth"] = self._depth_loss(img, batch)
         terms["loss_seg"] = self.seg_loss(img, batch)
+        if self.roi_depth == "refine":
+            terms["loss_roi_depth"] = self.roi_depth_loss(outputs, batch)
         # L_k on the cells of the object's visible mask (GT), in grid cells
         kp_gt = self.gt_keypoint_cells(batch, roi)
         mask = self.gt_mask_cells(batch, rois)
@@ -353,6 +411,15 @@ class DGECNExtractor(nn.Module):
         kp_gt = self.gt_keypoint_cells(batch, roi)
         return {"loss_kp_dist": keypoint_loss(roi["kp_cells"], kp_gt, mask),
                 "kp_vs_centre": keypoint_error_vs_centre(roi["kp_cells"], kp_gt, self.gt_centre_cells(batch, roi), mask)}
+
+    def roi_depth_loss(self, outputs: dict, batch: dict) -> torch.Tensor:
+        """``roi_depth=refine``'s term: mean ``|log z - log z_gt|`` of the refined depth over the
+        cells of the object's visible mask (GT) with a GT depth, scalar; 0 for a batch without
+        GT depth or masks."""
+        rois, roi = outputs["rois"], outputs["roi"]
+        gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], self.out_size, mode="nearest")
+        gt = gt * self.gt_mask_cells(batch, rois)[:, None]
+        return supervised_depth_loss(roi["roi_depth"], gt, batch["has_depth"][rois["image_index"]])
 
     def seg_loss(self, img: dict, batch: dict) -> torch.Tensor:
         """L_s: the focal loss at the cell centres of the stride-4 map (class 0 background,

@@ -45,6 +45,8 @@ class SegDrivenExtractor(DGECNExtractor):
         **kwargs: ``DGECNExtractor`` arguments; ``use_depth`` must stay false.
     """
 
+    supports_roi_depth = False  # no depth: extractor.roi_depth stays drn
+
     def __init__(self, objects: Mapping[int, ObjectModel], keypoints: str = "bbox", **kwargs) -> None:
         if keypoints not in KEYPOINTS:
             raise ValueError(f"extractor.keypoints must be one of {list(KEYPOINTS)}, got {keypoints!r}")

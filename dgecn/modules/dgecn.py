@@ -18,7 +18,7 @@ __all__ = ["DGECN", "match_instances"]
 
 log = logging.getLogger(__name__)
 
-LAMBDA_KEYS = ("depth", "seg", "kp", "pose")
+LAMBDA_KEYS = ("depth", "seg", "kp", "pose", "roi_depth")
 
 
 def match_instances(t_image: torch.Tensor, t_obj: torch.Tensor, p_image: torch.Tensor, p_obj: torch.Tensor, p_score: torch.Tensor) -> torch.Tensor:
@@ -39,13 +39,15 @@ def known_gt_depth(batch: dict) -> torch.Tensor:
 
 def with_gt_depth(image_out: dict[str, torch.Tensor], batch: dict) -> dict[str, torch.Tensor]:
     """``image_out`` with its ``depth (B, 1, H, W)`` metres replaced by the batch's GT depth where
-    that is known (> 0, in images with ``has_depth``); the DRN's elsewhere (``model.test_depth=gt``)."""
+    that is known (> 0, in images with ``has_depth``); the DRN's elsewhere (``model.test_depth=gt``),
+    and ``depth_gt_known (B, 1, H, W)`` bool, where it is (an RoI depth head, ``extractor.roi_depth=site``,
+    then reads the GT there too)."""
     if "depth" not in image_out:
         raise ValueError("model.test_depth=gt replaces the extractor's depth map, and this extractor has none (it runs no depth net: extractor.use_depth=false without extractor.depth_net=true)")
     if "depth" not in batch or not bool(batch["has_depth"].any()):
         raise ValueError("model.test_depth=gt needs GT depth in the evaluated split (BOP depth/ images); this batch has none")
-    gt = batch["depth"].to(image_out["depth"])
-    return {**image_out, "depth": torch.where(known_gt_depth(batch), gt, image_out["depth"])}
+    gt, known = batch["depth"].to(image_out["depth"]), known_gt_depth(batch)
+    return {**image_out, "depth": torch.where(known, gt, image_out["depth"]), "depth_gt_known": known}
 
 
 class DGECN(PoseModule):
@@ -65,8 +67,9 @@ class DGECN(PoseModule):
             ``_partial_``: it is built for the dataset's objects).
         head: the PnP head.
         objects: ``obj_id -> ObjectModel``.
-        lambdas: ``{depth, seg, kp, pose}``: the weights l1..l4 of L_d, L_s, L_k, L_p (the paper
-            gives no values; see conf/model/dgecn.yaml). ``pose`` is used as 0 for a head that
+        lambdas: ``{depth, seg, kp, pose, roi_depth}``: the weights l1..l4 of L_d, L_s, L_k, L_p
+            (the paper gives no values; see conf/model/dgecn.yaml) and of ``loss_roi_depth``
+            (``extractor.roi_depth=site``, our addition). ``pose`` is used as 0 for a head that
             is not differentiable (RANSAC-EPnP): the extractor then trains on its own losses.
         pose_from_step: L_p is added from this training step on (the head first sees
             correspondences that have started to make sense).
@@ -158,6 +161,8 @@ class DGECN(PoseModule):
         loss = lam["seg"] * terms["loss_seg"] + lam["kp"] * terms["loss_kp"]
         if "loss_depth" in terms:
             loss = loss + lam["depth"] * terms["loss_depth"]
+        if "loss_roi_depth" in terms:  # extractor.roi_depth=site
+            loss = loss + lam["roi_depth"] * terms["loss_roi_depth"]
         if lam["pose"] > 0 and self.global_step >= self.pose_from_step:
             corr = self.extractor.correspondences(out, batch)
             if not self.pose_grad_x2d:
