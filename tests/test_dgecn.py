@@ -752,3 +752,22 @@ def test_the_module_weighs_the_roi_depth_term_by_its_lambda(dm, batch):
     terms = model.training_losses(batch)
     expect = terms["loss_depth"] + terms["loss_seg"] + 0.1 * terms["loss_kp"] + 0.5 * terms["loss_roi_depth"]
     assert torch.allclose(terms["loss"], expect)
+
+
+def test_roi_depth_diagnostics_score_the_hypotheses_depth_against_the_drns(dm, batch):
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "roi_depth": "refine", "depth": {**SMALL["depth"], "tau": 10.0}}).eval()
+    with torch.no_grad():
+        out = ext(batch)
+        start = ext.roi_depth_diagnostics(out, batch)
+        assert start["roi_depth_abs_rel"].item() == pytest.approx(start["roi_depth_abs_rel_drn"].item(), rel=1e-6)  # nothing refined yet
+        ext.roi_depth_head[-1].bias.fill_(0.5)
+        out = ext(batch)
+        moved = ext.roi_depth_diagnostics(out, batch)
+    rois = out["rois"]
+    gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], 16, mode="nearest")
+    m = (gt > 0) & ext.gt_mask_cells(batch, rois)[:, None]
+    z = out["roi"]["roi_depth"]
+    assert moved["roi_depth_abs_rel"].item() == pytest.approx(((z - gt).abs() / gt)[m].mean().item(), rel=1e-5)
+    assert moved["roi_depth_abs_rel_drn"].item() == pytest.approx(start["roi_depth_abs_rel_drn"].item(), rel=1e-6)
+    assert DGECNExtractor(dm.objects, **{**SMALL, "use_depth": False}).roi_depth_diagnostics(out, batch) == {}

@@ -421,6 +421,29 @@ class DGECNExtractor(nn.Module):
         gt = gt * self.gt_mask_cells(batch, rois)[:, None]
         return supervised_depth_loss(roi["roi_depth"], gt, batch["has_depth"][rois["image_index"]])
 
+    @torch.no_grad()
+    def roi_depth_diagnostics(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
+        """On ``outputs`` made on the GT RoIs: ``roi_depth_abs_rel``, the mean ``|z - z_gt| / z_gt``
+        of the hypotheses' depth (``points``) over the objects' visible cells with a GT depth,
+        and with ``roi_depth=refine`` ``roi_depth_abs_rel_drn``, the DRN's on the same cells
+        (what the refinement started from). Empty without depth points or GT."""
+        rois, roi = outputs["rois"], outputs["roi"]
+        if self.depth_net is None or "depth" not in batch:
+            return {}
+        gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], self.out_size, mode="nearest")
+        m = (gt > 0) & self.gt_mask_cells(batch, rois)[:, None] & batch["has_depth"][rois["image_index"]].view(-1, 1, 1, 1)
+        z = roi["points"][:, 2:3]
+        m_z = m & (z > 0)
+        if not m_z.any():
+            return {}
+        out = {"roi_depth_abs_rel": ((z - gt).abs() / gt)[m_z].mean()}
+        if self.roi_depth == "refine":
+            d = crop_rois(outputs["image"]["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], self.out_size, mode="nearest")
+            m_d = m_z & (d > 0)
+            if m_d.any():
+                out["roi_depth_abs_rel_drn"] = ((d - gt).abs() / gt)[m_d].mean()
+        return out
+
     def seg_loss(self, img: dict, batch: dict) -> torch.Tensor:
         """L_s: the focal loss at the cell centres of the stride-4 map (class 0 background,
         1.. the objects); images without masks are ignored."""

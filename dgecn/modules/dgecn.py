@@ -126,7 +126,10 @@ class DGECN(PoseModule):
         """The pose metrics, ``val/depth_abs_rel`` (mean |d - d_gt| / d_gt of the DRN depth
         where both are known) and ``val/depth_abs_rel_obj`` (the same on the objects' visible
         pixels, the ones the pose reads), from one pass of the full-image network, and the extractor's
-        ``keypoint_diagnostics`` on the GT RoIs (``val/kp_vs_centre``, ``val/loss_kp_dist``)."""
+        ``keypoint_diagnostics`` on the GT RoIs (``val/kp_vs_centre``, ``val/loss_kp_dist``) with,
+        for DGECN's, its ``roi_depth_diagnostics`` (``val/roi_depth_abs_rel``: the hypotheses' depth
+        on the objects' visible cells; ``val/roi_depth_abs_rel_drn``: the DRN's there, with
+        ``extractor.roi_depth=refine``)."""
         self._check_batch(batch)
         image_out = self.extractor.forward_image(batch)
         targets = pose_targets(batch)
@@ -143,7 +146,10 @@ class DGECN(PoseModule):
         if getattr(self.extractor, "keypoint_cells", False):  # L_k and kp_vs_centre on the GT RoIs (no zoom-in jitter)
             rois = self.extractor.gt_rois(batch)
             out = {"image": image_out, "rois": rois, "roi": self.extractor.forward_rois(batch, image_out, rois)}
-            for k, v in self.extractor.keypoint_diagnostics(out, batch).items():
+            diagnostics = self.extractor.keypoint_diagnostics(out, batch)
+            if hasattr(self.extractor, "roi_depth_diagnostics"):
+                diagnostics |= self.extractor.roi_depth_diagnostics(out, batch)
+            for k, v in diagnostics.items():
                 self.log(f"val/{k}", v, batch_size=int(targets.obj_id.shape[0]))
 
     @staticmethod
