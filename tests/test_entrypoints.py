@@ -1,5 +1,6 @@
 import csv
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -97,8 +98,10 @@ def test_checkpoint_round_trip_reproduces_test_metrics(tmp_path):
         evaluate(cfg_for("eval", tmp_path / "wrong", ["pnp=patch", f"ckpt_path={ckpt}"]))
 
 
-def run_cli(*args: str, cwd: Path = ROOT) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=600)
+def run_cli(*args: str, cwd: Path = ROOT, env: dict[str, str] | None = None) -> subprocess.CompletedProcess:
+    """``python *args`` in ``cwd``; ``env``: variables set on top of this process's."""
+    return subprocess.run([sys.executable, *args], cwd=cwd, capture_output=True, text=True, timeout=600,
+                          env=None if env is None else {**os.environ, **env})
 
 
 def test_wrong_group_option_lists_the_valid_ones():
@@ -231,16 +234,20 @@ def test_ddp_test_metrics_of_dgecn_equal_a_single_process_run(tmp_path_factory, 
               "model.test_instances=gt", "extractor/backbone=resnet", "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16",
               # every RoI cell counts as the object's, so the untrained network still gives (wrong but finite) poses
               "extractor.mask_threshold=0.0", "logger=csv", "callbacks.rich_progress_bar=null"]
-    one = run_cli("train.py", *common, "trainer=cpu", f"hydra.run.dir={tmp_path / 'one'}")
+    # one thread in every process: Lightning gives each of the 2 DDP ranks one, and a single
+    # process with two takes other BLAS/conv paths; the untrained network's top-M cell choice
+    # amplifies their ~1e-6 differences into poses 1e-3 rad apart on some CPUs (an AMD EPYC did)
+    one_thread = {"OMP_NUM_THREADS": "1"}
+    one = run_cli("train.py", *common, "trainer=cpu", f"hydra.run.dir={tmp_path / 'one'}", env=one_thread)
     assert one.returncode == 0, one.stderr[-3000:]
     two = run_cli("train.py", *common, "trainer=ddp", "trainer.accelerator=cpu", "trainer.devices=2", "trainer.sync_batchnorm=false",
-                  f"hydra.run.dir={tmp_path / 'two'}")
+                  f"hydra.run.dir={tmp_path / 'two'}", env=one_thread)
     assert two.returncode == 0, two.stderr[-3000:]
     (a,), (b,) = read_metrics(tmp_path / "one")["per_condition"], read_metrics(tmp_path / "two")["per_condition"]
     assert a["n"] == b["n"] > 0 and a["n_invalid"] == 0 and a["add_mean"] > 0  # finite poses for every instance
     assert b["split"] == a["split"] == "train_pbr"
-    # a median is one instance's error, so it carries that pose's floating-point differences
-    # (the processes' float paths differ at ~1e-5 m): an absolute tolerance, 0.1 mm / 1e-4 rad
+    # with one thread each the runs agreed to the bit (an AMD EPYC); a median is one instance's
+    # error, so where a CPU's float paths still differ it carries them: 0.1 mm / 1e-4 rad
     medians = {"re_median", "te_median", "tz_median"}
     scalars = [k for k in a if k not in ("per_object", "split")]
     assert {k: b[k] for k in scalars if k not in medians} == pytest.approx({k: a[k] for k in scalars if k not in medians}, rel=1e-5)
