@@ -412,13 +412,19 @@ class DGECNExtractor(nn.Module):
         return {"loss_kp_dist": keypoint_loss(roi["kp_cells"], kp_gt, mask),
                 "kp_vs_centre": keypoint_error_vs_centre(roi["kp_cells"], kp_gt, self.gt_centre_cells(batch, roi), mask)}
 
+    def gt_object_depth_cells(self, batch: dict, rois: dict) -> torch.Tensor:
+        """``(n, 1, R, R)`` metres: the GT depth on each RoI's grid, on the cells of its object's
+        visible mask (GT) only, 0 elsewhere and where the image has no GT depth."""
+        gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], self.out_size, mode="nearest")
+        known = batch["has_depth"][rois["image_index"]].view(-1, 1, 1, 1)
+        return gt * self.gt_mask_cells(batch, rois)[:, None] * known
+
     def roi_depth_loss(self, outputs: dict, batch: dict) -> torch.Tensor:
         """``roi_depth=refine``'s term: mean ``|log z - log z_gt|`` of the refined depth over the
         cells of the object's visible mask (GT) with a GT depth, scalar; 0 for a batch without
         GT depth or masks."""
         rois, roi = outputs["rois"], outputs["roi"]
-        gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], self.out_size, mode="nearest")
-        gt = gt * self.gt_mask_cells(batch, rois)[:, None]
+        gt = self.gt_object_depth_cells(batch, rois)
         return supervised_depth_loss(roi["roi_depth"], gt, batch["has_depth"][rois["image_index"]])
 
     @torch.no_grad()
@@ -430,10 +436,9 @@ class DGECNExtractor(nn.Module):
         rois, roi = outputs["rois"], outputs["roi"]
         if self.depth_net is None or "depth" not in batch:
             return {}
-        gt = crop_rois(batch["depth"], rois["image_index"], rois["roi_center"], rois["roi_scale"], self.out_size, mode="nearest")
-        m = (gt > 0) & self.gt_mask_cells(batch, rois)[:, None] & batch["has_depth"][rois["image_index"]].view(-1, 1, 1, 1)
+        gt = self.gt_object_depth_cells(batch, rois)
         z = roi["points"][:, 2:3]
-        m_z = m & (z > 0)
+        m_z = (gt > 0) & (z > 0)
         if not m_z.any():
             return {}
         out = {"roi_depth_abs_rel": ((z - gt).abs() / gt)[m_z].mean()}
