@@ -16,6 +16,13 @@ pose_from_step: 200
 pose_grad_x2d: true        # L_p's gradient reaches the hypotheses' 2D positions (the keypoints); false: they learn from L_k alone
 test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) | file (data.detections)
 test_depth: pred          # pred (the DRN) | gt: val/test read the GT depth map where known (the pose a perfect depth net would give)
+test_refine: none         # none | depth: val/test move each pose along its ray until the model rendered at it meets the hypotheses' 3D points
+                          # in depth (dgecn/pnp/depth_refine.py). With exact depth (test_depth=gt, RGB-D) +2.7..+7.3 points on three 576-step
+                          # checkpoints; with the DRN's -2.3..+1.5 (the head's regressed offset also corrects the DRN's bias): off by default
+depth_refine:             # test_refine=depth
+  iterations: 3           # converged by 3 on synth (5 gave the same)
+  cells_per_diameter: 16  # z-buffer cells across the object's projected diameter
+  points: 2000            # model points rendered per object (stride subsample of models_eval)
 loss_num_points: 500
 init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)
   depth: null              # the backbone + depth net

@@ -10,8 +10,9 @@ import torch
 from torch import nn
 
 from ..extractors.base import Correspondences
-from ..objects import ObjectModel
+from ..objects import ObjectModel, ObjectTable
 from ..pnp.base import PnPHead, PoseEstimate
+from ..pnp.depth_refine import refine_depth_along_ray
 from .base import PoseModule, build_part, check_head_reads_extractor, pose_targets
 
 __all__ = ["DGECN", "match_instances"]
@@ -75,6 +76,11 @@ class DGECN(PoseModule):
             correspondences that have started to make sense).
         test_instances: ``pred``, ``gt`` or ``file``.
         test_depth: ``pred`` (the DRN's depth) or ``gt`` (validation and test read the GT depth).
+        test_refine: ``none`` or ``depth``: validation and test move each pose along its viewing
+            ray until the model rendered at it meets the hypotheses' 3D points in depth
+            (``dgecn.pnp.depth_refine``; for exact depth, ``test_depth=gt`` or an RGB-D sensor's).
+        depth_refine: ``{iterations, cells_per_diameter, points}`` of ``test_refine=depth`` (points:
+            the model points rendered, at most this many per object).
         pose_grad_x2d: L_p's gradient reaches the sparse hypotheses' 2D positions, so the keypoint
             head learns from L_p as from L_k (the paper's end to end). ``False`` detaches them:
             L_p trains the head and, through the hypotheses' features (their confidences),
@@ -92,6 +98,8 @@ class DGECN(PoseModule):
         test_instances: str = "pred",
         pose_grad_x2d: bool = True,
         test_depth: str = "pred",
+        test_refine: str = "none",
+        depth_refine: Mapping[str, int] | None = None,
         **base,
     ) -> None:
         super().__init__(objects, **base)
@@ -115,8 +123,42 @@ class DGECN(PoseModule):
         if test_depth not in ("pred", "gt"):
             raise ValueError(f"model.test_depth must be pred or gt, got {test_depth!r}")
         self.test_instances, self.test_depth, self.pose_from_step = test_instances, test_depth, int(pose_from_step)
+        self._init_test_refine(test_refine, depth_refine)
         self.pose_grad_x2d = bool(pose_grad_x2d)
         self.freeze(self.freeze_names)
+
+    def _init_test_refine(self, test_refine: str, depth_refine: Mapping[str, int] | None) -> None:
+        if test_refine not in ("none", "depth"):
+            raise ValueError(f"model.test_refine must be none or depth, got {test_refine!r}")
+        self.test_refine = test_refine
+        if test_refine == "none":
+            return
+        if not getattr(self.extractor, "gives_depth_points", False):
+            raise ValueError(f"model.test_refine=depth compares the model with the hypotheses' 3D points, and {type(self.extractor).__name__} "
+                             "gives none (it runs no depth net: extractor.use_depth=false without extractor.depth_net=true, or an extractor "
+                             "without depth); use model.test_refine=none")
+        opts = dict(depth_refine or {})
+        unknown = sorted(set(opts) - {"iterations", "cells_per_diameter", "points"})
+        if unknown or len(opts) != 3:
+            raise ValueError(f"model.depth_refine needs exactly iterations, cells_per_diameter and points; got {sorted(opts)}")
+        self.depth_refine = {k: int(v) for k, v in opts.items()}
+        if self.depth_refine["iterations"] < 1 or self.depth_refine["cells_per_diameter"] < 2 or self.depth_refine["points"] < 1:
+            raise ValueError(f"model.depth_refine: iterations >= 1, cells_per_diameter >= 2 and points >= 1 expected, got {self.depth_refine}")
+        # not in the state dict: a checkpoint loads whatever test_refine it was trained with
+        self.register_buffer("refine_points", ObjectTable(self.objects, self.depth_refine["points"]).points, persistent=False)
+
+    def refine_on_depth(self, est: PoseEstimate, corr: Correspondences) -> PoseEstimate:
+        """``est`` with its translations moved along their rays to meet ``corr``'s hypotheses' 3D
+        points (``model.test_refine=depth``); instances too little of whose surface is seen keep theirs."""
+        if corr.feat is None or corr.feat.shape[-1] < 3:
+            raise ValueError("model.test_refine=depth reads the hypotheses' camera-frame 3D points (Correspondences.feat[..., :3]); "
+                             f"this extractor gives {None if corr.feat is None else tuple(corr.feat.shape)}")
+        rows = self.table.index(corr.obj_id)
+        N = corr.num_instances
+        t, _ = refine_depth_along_ray(est.R, est.t, self.refine_points[rows], self.table.diameter[rows], corr.K,
+                                      corr.feat[..., :3].reshape(N, -1, 3), corr.valid.reshape(N, -1),
+                                      self.depth_refine["iterations"], self.depth_refine["cells_per_diameter"])
+        return PoseEstimate(est.R, t.to(est.t.dtype), est.valid, est.score)
 
     @property
     def trains(self) -> bool:
@@ -207,8 +249,12 @@ class DGECN(PoseModule):
             return PoseEstimate(torch.zeros(0, 3, 3, device=dev), torch.zeros(0, 3, device=dev), torch.zeros(0, dtype=torch.bool, device=dev),
                                 torch.zeros(0, device=dev)), rois
         out = {"image": image_out, "rois": rois, "roi": self.extractor.forward_rois(batch, image_out, rois)}
-        est = self.head(self.extractor.correspondences(out, batch))
-        return PoseEstimate(est.R, est.t, est.valid, rois["score"]), rois
+        corr = self.extractor.correspondences(out, batch)
+        est = self.head(corr)
+        est = PoseEstimate(est.R, est.t, est.valid, rois["score"])
+        if self.test_refine == "depth":
+            est = self.refine_on_depth(est, corr)
+        return est, rois
 
     def estimate(self, batch: dict, image_out: dict | None = None) -> PoseEstimate:
         """One row per GT instance: the pose of the best-scored instance found of its object in
