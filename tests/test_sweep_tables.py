@@ -145,7 +145,8 @@ def test_profile_smoke_runs_every_table1_cell_and_writes_the_table(tmp_path):
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    common = ["profile=smoke", f"paths.log_dir={tmp_path}", "callbacks.rich_progress_bar=null", "logger=csv"]
+    # the smoke synth data is rendered under tmp_path too: nothing is left in the checkout's data/
+    common = ["profile=smoke", f"paths.log_dir={tmp_path}", f"paths.data_dir={tmp_path / 'data'}", "callbacks.rich_progress_bar=null", "logger=csv"]
     sweep = tmp_path / "sweep"
     # without the first stage a row names the checkpoint it needs
     p = subprocess.run([sys.executable, "train.py", "-m", "experiment=table1", "table1_row=pvnet", "pnp=dgpnp", *common, f"hydra.sweep.dir={sweep}"],
