@@ -17,8 +17,9 @@ pose_grad_x2d: true        # L_p's gradient reaches the hypotheses' 2D positions
 test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) | file (data.detections)
 test_depth: pred          # pred (the DRN) | gt: val/test read the GT depth map where known (the pose a perfect depth net would give)
 test_refine: none         # none | depth: val/test move each pose along its ray until the model rendered at it meets the hypotheses' 3D points
-                          # in depth (dgecn/pnp/depth_refine.py). With exact depth (test_depth=gt, RGB-D) +2.7..+7.3 points on three 576-step
-                          # checkpoints; with the DRN's -2.3..+1.5 (the head's regressed offset also corrects the DRN's bias): off by default
+                          # in depth (dgecn/pnp/depth_refine.py). With exact depth (test_depth=gt, RGB-D) +2.8..+6.0 points on three 576-step
+                          # checkpoints; with the DRN's it does not help (18.75 -> 20.2 % on one; the head's regressed offset also corrects
+                          # the DRN's bias): off by default (docs/dgecn_synth_measurements.md)
 depth_refine:             # test_refine=depth
   iterations: 3           # converged by 3 on synth (5 gave the same)
   cells_per_diameter: 16  # z-buffer cells across the object's projected diameter
