@@ -37,8 +37,9 @@ def test_unknown_group_option_lists_the_options():
             compose("train", overrides=["pnp=pvnet"])
 
 
-def test_an_added_top_level_key_nothing_reads_fails_at_start():
-    p = subprocess.run([sys.executable, "train.py", "experiment=sphere", "pnp=ransac_epnp", "+extractr=pvnet"], cwd=ROOT,
+def test_an_added_top_level_key_nothing_reads_fails_at_start(tmp_path):
+    # its run directory under tmp_path: the failed start leaves nothing in the checkout's outputs/
+    p = subprocess.run([sys.executable, "train.py", "experiment=sphere", "pnp=ransac_epnp", "+extractr=pvnet", f"hydra.run.dir={tmp_path}"], cwd=ROOT,
                        capture_output=True, text=True, timeout=300)
     assert p.returncode != 0
     assert "'+extractr=pvnet' adds the key 'extractr'" in p.stderr and "'extractor'" in p.stderr
