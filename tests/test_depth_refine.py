@@ -7,11 +7,11 @@ import pytest
 import torch
 
 from dgecn.extractors import DGECNExtractor
-from dgecn.geometry import axis_angle_to_matrix
+from dgecn.geometry import axis_angle_to_matrix, project
 from dgecn.modules import DGECN, pose_targets
 from dgecn.objects import ObjectTable
 from dgecn.pnp import DGPnP, RansacEPnP
-from dgecn.pnp.depth_refine import project, refine_depth_along_ray, render_depth
+from dgecn.pnp.depth_refine import refine_depth_along_ray, render_depth
 
 from .test_dgecn import SMALL
 
@@ -66,13 +66,13 @@ def test_render_depth_is_the_nearest_surface_and_inf_where_it_sees_none():
     r_px = 500 * 0.05 / 0.6
     q = torch.cat((c, c + torch.tensor([[0.0, 0.5 * r_px]]), c + torch.tensor([[1.6 * r_px, 0.0]]), c + torch.tensor([[500.0, 0.0]])))
     layer = torch.tensor([0.1 / 16])
-    z = render_depth(pts[None], torch.ones(1, 4000, dtype=torch.bool), K1[None], c, torch.tensor([2 * r_px / 16]), 48, q[None], layer)[0]
+    z = render_depth(pts[None], K1[None], c, torch.tensor([2 * r_px / 16]), 48, q[None], layer)[0]
     assert z[0].item() == pytest.approx(0.55, abs=5e-4)
     assert z[1].item() == pytest.approx(0.6 - 0.05 * math.sqrt(1 - 0.25), abs=1e-3)
     assert math.isinf(z[2]) and math.isinf(z[3])
-    # the invalid points are not rendered: only the far hemisphere is left at the centre
-    back = pts[:, 2] > 0.6
-    z_back = render_depth(pts[None], back[None], K1[None], c, torch.tensor([2 * r_px / 16]), 48, q[None, :1], layer)[0]
+    # the far hemisphere alone: its surface is what the centre sees then
+    back = pts[pts[:, 2] > 0.6]
+    z_back = render_depth(back[None], K1[None], c, torch.tensor([2 * r_px / 16]), 48, q[None, :1], layer)[0]
     assert z_back[0].item() > 0.6
 
 

@@ -150,10 +150,7 @@ class DGECN(PoseModule):
     def refine_on_depth(self, est: PoseEstimate, corr: Correspondences) -> PoseEstimate:
         """``est`` with its translations moved along their rays to meet ``corr``'s hypotheses' 3D
         points (``model.test_refine=depth``); instances too little of whose surface is seen keep theirs."""
-        if corr.feat is None or corr.feat.shape[-1] < 3:
-            raise ValueError("model.test_refine=depth reads the hypotheses' camera-frame 3D points (Correspondences.feat[..., :3]); "
-                             f"this extractor gives {None if corr.feat is None else tuple(corr.feat.shape)}")
-        rows = self.table.index(corr.obj_id)
+        rows = self.table.index(corr.obj_id)  # feat[..., :3]: the extractor gives_depth_points (checked at __init__)
         N = corr.num_instances
         t, _ = refine_depth_along_ray(est.R, est.t, self.refine_points[rows], self.table.diameter[rows], corr.K,
                                       corr.feat[..., :3].reshape(N, -1, 3), corr.valid.reshape(N, -1),

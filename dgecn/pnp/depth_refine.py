@@ -25,21 +25,14 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
+from ..geometry import project, transform
 from .clusters import weighted_median
 
-__all__ = ["project", "refine_depth_along_ray", "render_depth"]
-
-
-def project(points: torch.Tensor, K: torch.Tensor) -> torch.Tensor:
-    """Pixels ``(N, P, 2)`` of camera-frame ``points (N, P, 3)`` metres under ``K (N, 3, 3)``
-    (depths clamped at 1 mm)."""
-    uvw = points @ K.transpose(1, 2)
-    return uvw[..., :2] / uvw[..., 2:].clamp_min(1e-3)
+__all__ = ["refine_depth_along_ray", "render_depth"]
 
 
 def render_depth(
     points: torch.Tensor,
-    point_valid: torch.Tensor,
     K: torch.Tensor,
     centre: torch.Tensor,
     cell: torch.Tensor,
@@ -48,7 +41,7 @@ def render_depth(
     layer: torch.Tensor,
 ) -> torch.Tensor:
     """The visible surface's depth ``(N, Q)`` metres of camera-frame model ``points (N, P, 3)``
-    (``point_valid (N, P)``) at the pixels ``query (N, Q, 2)``, from a z-buffer on a ``size x
+    (those in front of the camera) at the pixels ``query (N, Q, 2)``, from a z-buffer on a ``size x
     size`` grid of square ``cell (N,)``-pixel cells centred on ``centre (N, 2)`` pixels.
 
     A cell's depth is the mean of its points within ``layer (N,)`` metres of its nearest one (its
@@ -65,13 +58,13 @@ def render_depth(
         return ij.clamp(0, size - 1), inside
 
     ij, inside = cells(project(points, K))
-    keep = inside & point_valid & (points[..., 2] > 1e-3)
+    keep = inside & (points[..., 2] > 1e-3)
     flat = ((torch.arange(N, device=points.device)[:, None] * size + ij[..., 1]) * size + ij[..., 0]).reshape(-1)
     big = torch.finfo(points.dtype).max
     z = torch.where(keep, points[..., 2], torch.full_like(points[..., 2], big)).reshape(-1)
     nearest = torch.full((N * size * size,), big, dtype=points.dtype, device=points.device).scatter_reduce(0, flat, z, reduce="amin")
     front = (keep.reshape(-1) & (z <= nearest[flat] + layer.repeat_interleave(points.shape[1]))).to(points.dtype)
-    total = torch.zeros_like(nearest).index_add(0, flat, front * torch.where(front > 0, z, torch.zeros_like(z)))
+    total = torch.zeros_like(nearest).index_add(0, flat, front * z)  # z is finite (big) where not kept, and front 0
     count = torch.zeros_like(nearest).index_add(0, flat, front)
     zbuf = torch.where(count > 0, total / count.clamp_min(1), torch.full_like(nearest, big)).view(N, 1, size, size)
     near = -F.max_pool2d(-zbuf, 3, stride=1, padding=1)
@@ -106,13 +99,11 @@ def refine_depth_along_ray(
     query = project(observed, K)
     size = 3 * cells_per_diameter  # +-1.5 diameters around the projected origin
     refined = torch.zeros(t.shape[0], dtype=torch.bool, device=t.device)
-    pv = torch.ones(model_points.shape[:2], dtype=torch.bool, device=t.device)
     for _ in range(iterations):
         front = t[:, 2] > 1e-3
         tz = t[:, 2].clamp_min(1e-3)
         cell = (K[:, 0, 0] * diameter / tz / cells_per_diameter).clamp_min(1e-3)
-        cam = model_points @ R.transpose(1, 2) + t[:, None]
-        z_r = render_depth(cam, pv, K, project(t[:, None], K)[:, 0], cell, size, query, diameter / cells_per_diameter)
+        z_r = render_depth(transform(model_points, R, t), K, project(t[:, None], K)[:, 0], cell, size, query, diameter / cells_per_diameter)
         use = ok_obs & torch.isfinite(z_r)
         resid = torch.where(use, observed[..., 2] - z_r, torch.zeros_like(z_r))
         dz = weighted_median(resid[..., None], use.float())[:, 0].clamp(-0.5 * diameter, 0.5 * diameter)
