@@ -18,7 +18,7 @@ test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) |
 test_depth: pred          # pred (the DRN) | gt: val/test read the GT depth map where known (the pose a perfect depth net would give)
 test_refine: none         # none | depth: val/test move each pose along its ray until the model rendered at it meets the hypotheses' 3D points
                           # in depth (dgecn/pnp/depth_refine.py). With exact depth (test_depth=gt, RGB-D) +2.8..+6.0 points on three 576-step
-                          # checkpoints; with the DRN's it does not help (18.75 -> 20.2 % on one; the head's regressed offset also corrects
+                          # checkpoints, +8.9 on a profile=cpu_long one (49.8 -> 58.7 %); with the DRN's it does not help (18.75 -> 20.2 % on one; the head's regressed offset also corrects
                           # the DRN's bias): off by default (docs/dgecn_synth_measurements.md)
 depth_refine:             # test_refine=depth
   iterations: 3           # converged by 3 on synth (5 gave the same)
