@@ -277,6 +277,34 @@ def test_proj_sym_chunking_gives_the_same_result(K64):
     assert (full <= plain + 1e-12).all()
 
 
+def test_proj_sym_and_mspd_equal_the_bop_loop_over_symmetries(K64):
+    """The symmetric REP and MSPD (``K`` folded into the GT pose) against the numpy reference
+    that projects the model under each symmetry in turn (BOP's pose_error.py loop)."""
+    from dgecn.metrics.bop19 import mspd
+
+    R_pred, R_gt = random_rotations(4, 21), random_rotations(4, 22)
+    g = torch.Generator().manual_seed(3)
+    t_gt = torch.tensor([0.02, -0.01, 0.8], dtype=torch.float64) + 0.05 * torch.rand(4, 3, generator=g, dtype=torch.float64)
+    t_pred = t_gt + 0.01 * torch.randn(4, 3, generator=g, dtype=torch.float64)
+    pts = torch.rand(200, 3, generator=g, dtype=torch.float64) * 0.1 - 0.05
+    sym_R, _ = symmetry_transforms(continuous=[{"axis": [0, 0, 1], "offset": [0, 0, 0]}], max_continuous_step=0.5)
+    sym_t = 0.01 * torch.randn(sym_R.shape[0], 3, generator=g, dtype=torch.float64)  # any transforms: the test is of the arithmetic
+    K = K64.expand(4, 3, 3)
+    rep, worst = proj_sym(R_pred, t_pred, R_gt, t_gt, K, pts, sym_R, sym_t), mspd(R_pred, t_pred, R_gt, t_gt, K, pts, sym_R, sym_t)
+    for b in range(4):
+        P, Rg, tg, Rp, tp = pts.numpy(), R_gt[b].numpy(), t_gt[b].numpy(), R_pred[b].numpy(), t_pred[b].numpy()
+        per_sym_mean, per_sym_max = [], []
+        for S_R, S_t in zip(sym_R.numpy(), sym_t.numpy()):
+            def p(x):
+                uvw = x @ K64.numpy().T
+                return uvw[:, :2] / uvw[:, 2:]
+            d = np.linalg.norm(p(np_transform(P, Rp, tp)) - p(np_transform(P, Rg @ S_R, Rg @ S_t + tg)), axis=1)
+            per_sym_mean.append(d.mean())
+            per_sym_max.append(d.max())
+        assert rep[b].item() == pytest.approx(min(per_sym_mean), rel=1e-10)
+        assert worst[b].item() == pytest.approx(min(per_sym_max), rel=1e-10)
+
+
 def test_summary_line_shows_the_recalls_the_medians_and_each_half_alone():
     from dgecn.run import summary_line
 

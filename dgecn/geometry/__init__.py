@@ -4,7 +4,7 @@ Every function is batched over leading dimensions, differentiable where it makes
 documents shapes and units (metres, radians, pixels).
 """
 
-from .camera import backproject, crop_intrinsics, project, transform
+from .camera import backproject, crop_intrinsics, perspective_divide, project, transform
 from .rotations import (
     allocentric_to_egocentric,
     axis_angle_to_matrix,
@@ -31,6 +31,7 @@ __all__ = [
     "farthest_point_sampling",
     "matrix_to_quaternion",
     "matrix_to_rot6d",
+    "perspective_divide",
     "project",
     "quaternion_to_matrix",
     "roi_box",

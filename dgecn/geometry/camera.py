@@ -7,7 +7,7 @@ import torch
 
 from ._checks import check_last_dims
 
-__all__ = ["transform", "project", "backproject", "crop_intrinsics"]
+__all__ = ["transform", "project", "perspective_divide", "backproject", "crop_intrinsics"]
 
 
 def transform(points: torch.Tensor, R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
@@ -41,7 +41,17 @@ def project(points: torch.Tensor, K: torch.Tensor, eps: float = 1e-8) -> torch.T
     """
     check_last_dims("points", points, (3,))
     check_last_dims("K", K, (3, 3))
-    uvw = points @ K.transpose(-1, -2)
+    return perspective_divide(points @ K.transpose(-1, -2), eps)
+
+
+def perspective_divide(uvw: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
+    """``(u, v) / w`` of homogeneous image points ``uvw (*, 3)`` (``K p`` for a camera-frame
+    ``p``), ``|w|`` clamped to at least ``eps`` (sign kept) as in ``project``.
+
+    Returns:
+        ``(*, 2)`` pixel coordinates.
+    """
+    check_last_dims("uvw", uvw, (3,))
     z = uvw[..., 2:]
     z = torch.where(z.abs() < eps, torch.full_like(z, eps) * torch.where(z < 0, -1.0, 1.0), z)
     return uvw[..., :2] / z
