@@ -204,7 +204,9 @@ class PoseModule(LightningModule, abc.ABC):
         self.skipped_steps = 0
         self._skipped_in_a_row = 0
         self.image_width = float(image_width)
-        self.val_metrics = PoseMetrics(self.objects, image_width=self.image_width)
+        # no BOP19 AR in validation: MSSD / MSPD over every symmetry (315 for synth's cone) were a
+        # third of a validation's time, and model selection reads ADD; the test reports AR
+        self.val_metrics = PoseMetrics(self.objects, image_width=self.image_width, bop19=False)
         self.test_metrics = nn.ModuleList()
         self.test_conditions: list[dict] = []
         self.test_summary: dict = {}
