@@ -247,6 +247,8 @@ class BOPDataset(Dataset):
         detections: ``bop_io.load_detections`` output; each item then carries its image's
             detections of known objects (``det_obj_id``, ``det_bbox`` xywh, ``det_score``).
         seed: base seed of the per-item random generators.
+        image_stride: read every ``image_stride``-th annotated image of each scene, in im_id
+            order (1 = all), before ``targets`` and the visibility filter.
     """
 
     def __init__(
@@ -271,9 +273,11 @@ class BOPDataset(Dataset):
         seed: int = 0,
         scene_ids: Collection[int] | None = None,
         exclude_scene_ids: Collection[int] = (),
+        image_stride: int = 1,
     ) -> None:
         self.root = Path(root)
         self.detections = detections
+        check_int("image_stride", image_stride, 1)
         if not self.root.is_dir():
             raise FileNotFoundError(f"data.root={self.root} does not exist; expected a BOP dataset: {LAYOUT}")
         if xyz_maps not in ("auto", "depth", "render", "off"):
@@ -297,7 +301,7 @@ class BOPDataset(Dataset):
         self.skipped_instances = 0
         self.unknown_objects: set[int] = set()
         for si, sc in enumerate(self.scenes):
-            for im_id in sorted(sc.gt):
+            for im_id in sorted(sc.gt)[::image_stride]:
                 if want is not None and (sc.scene_id, im_id) not in want:
                     continue
                 if im_id not in sc.camera:
@@ -580,6 +584,8 @@ class BOPDataModule(LightningDataModule):
             the last ``val_holdout_scenes`` scenes of the first training split, which training
             then never sees (model selection never sees the test split).
         val_holdout_scenes: scenes held out by ``val_split: holdout``.
+        val_image_stride: validate on every n-th image of each val scene (1 = all; synth's
+            views come in pairs a few degrees apart, so 2 keeps one view of each pair).
         targets: test targets file relative to the root (BOP ``test_targets_bop19.json``) or
             ``null`` (every annotated image of the test split).
         keyframes: alternative: a keyframe list file (``SCENE/IMAGE`` lines).
@@ -602,6 +608,7 @@ class BOPDataModule(LightningDataModule):
         val_split: str | None = "val",
         test_split: str = "test",
         val_holdout_scenes: int = 2,
+        val_image_stride: int = 1,
         targets: str | None = "test_targets_bop19.json",
         keyframes: str | None = None,
         obj_ids: Sequence[int] | None = None,
@@ -630,7 +637,7 @@ class BOPDataModule(LightningDataModule):
         super().__init__()
         for key, value, lo in (("batch_size", batch_size, 1), ("num_workers", num_workers, 0), ("crop_size", crop_size, 8), ("out_size", out_size, 8),
                                ("num_neighbours", num_neighbours, 0), ("num_keypoints", num_keypoints, 1), ("num_regions", num_regions, 1),
-                               ("val_holdout_scenes", val_holdout_scenes, 0)):
+                               ("val_holdout_scenes", val_holdout_scenes, 0), ("val_image_stride", val_image_stride, 1)):
             check_int(f"data.{key}", value, lo)
         check_number("data.pad_scale", pad_scale, 0.0, lo_open=True)
         for key, value in (("scale_jitter", scale_jitter), ("shift_jitter", shift_jitter), ("min_visib_fract", min_visib_fract)):
@@ -659,7 +666,7 @@ class BOPDataModule(LightningDataModule):
             log.warning("data.val_split=%s is the test split: model selection sees the test images", val_split)
         if val_split == "holdout" and int(val_holdout_scenes) < 1:
             raise ValueError(f"data.val_holdout_scenes must be >= 1 with data.val_split=holdout, got {val_holdout_scenes}")
-        self.val_holdout_scenes = int(val_holdout_scenes)
+        self.val_holdout_scenes, self.val_image_stride = int(val_holdout_scenes), int(val_image_stride)
         self.targets, self.keyframes = targets, keyframes
         self.depth_range = tuple(float(x) for x in depth_range)
         self.augment = Augment(**augment) if augment else None
@@ -711,10 +718,12 @@ class BOPDataModule(LightningDataModule):
                 self.train_set = BOPDataset(self.root, self.train_splits, reg, train=True, augment=self.augment, min_visib_fract=self.min_visib_fract,
                                             exclude_scene_ids=held, **self.ds_kwargs)
             if self.val_split == "holdout":
-                self.val_set = BOPDataset(self.root, self.train_splits[:1], reg, scene_ids=held, min_visib_fract=self.min_visib_fract, **self.ds_kwargs)
+                self.val_set = BOPDataset(self.root, self.train_splits[:1], reg, scene_ids=held, min_visib_fract=self.min_visib_fract,
+                                          image_stride=self.val_image_stride, **self.ds_kwargs)
             elif self.val_split:
                 self.val_set = BOPDataset(self.root, [self.val_split], reg, targets=self._test_images() if self.val_split == self.test_split else None,
-                                          min_visib_fract=self.min_visib_fract if self.val_split != self.test_split else 0.0, **self.ds_kwargs)
+                                          min_visib_fract=self.min_visib_fract if self.val_split != self.test_split else 0.0,
+                                          image_stride=self.val_image_stride, **self.ds_kwargs)
         if stage in (None, "test", "validate"):
             self.test_set = BOPDataset(self.root, [self.test_split], reg, targets=self._test_images(), detections=self.detections, **self.ds_kwargs)
 

@@ -273,3 +273,16 @@ def test_holdout_validation_takes_training_scenes_away_from_training(root):
     assert {(k[0], k[1]) for k in val} == {("train_pbr", max(k[1] for k in val | train))}  # the last training scene
     with pytest.raises(ValueError, match="val_holdout_scenes=5"):
         BOPDataModule(root=str(root), val_split="holdout", val_holdout_scenes=5).setup("fit")
+
+
+def test_val_image_stride_reads_every_nth_image_of_each_val_scene(root):
+    full = BOPDataModule(root=str(root), batch_size=2, val_split="holdout", val_holdout_scenes=1)
+    every2 = BOPDataModule(root=str(root), batch_size=2, val_split="holdout", val_holdout_scenes=1, val_image_stride=2)
+    full.setup("fit")
+    every2.setup("fit")
+    ims = sorted(im for _, im in full.val_set.items)
+    assert len(ims) >= 3
+    assert sorted(im for _, im in every2.val_set.items) == ims[::2]
+    assert _image_keys(every2.train_set) == _image_keys(full.train_set)  # training reads every image
+    with pytest.raises(ValueError, match="data.val_image_stride"):
+        BOPDataModule(root=str(root), val_image_stride=0)

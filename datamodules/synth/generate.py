@@ -49,7 +49,7 @@ class SynthParams:
 
     scenes: int = 96  # train_pbr scenes
     test_scenes: int = 3
-    val_scenes: int = 2  # the "val" split: model selection never sees the test scenes
+    val_scenes: int = 10  # the "val" split: model selection never sees the test scenes
     views: int = 8  # camera views per scene
     clip_views: int = 2  # consecutive views per short camera path (1 = every view from a random viewpoint)
     width: int = 320
