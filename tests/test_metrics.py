@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 
 from dgecn.geometry import axis_angle_to_matrix, symmetry_transforms
 from dgecn.metrics import PointIndex, PoseMetrics, add, adi, auc_thresholds, auc_vocap, proj, proj_sym, rotation_error, summarize_pose_errors
+from dgecn.metrics.bop19 import mspd
 from dgecn.objects import ObjectModel
 
 from .conftest import random_rotations
@@ -280,8 +281,6 @@ def test_proj_sym_chunking_gives_the_same_result(K64):
 def test_proj_sym_and_mspd_equal_the_bop_loop_over_symmetries(K64):
     """The symmetric REP and MSPD (``K`` folded into the GT pose) against the numpy reference
     that projects the model under each symmetry in turn (BOP's pose_error.py loop)."""
-    from dgecn.metrics.bop19 import mspd
-
     R_pred, R_gt = random_rotations(4, 21), random_rotations(4, 22)
     g = torch.Generator().manual_seed(3)
     t_gt = torch.tensor([0.02, -0.01, 0.8], dtype=torch.float64) + 0.05 * torch.rand(4, 3, generator=g, dtype=torch.float64)
@@ -291,13 +290,15 @@ def test_proj_sym_and_mspd_equal_the_bop_loop_over_symmetries(K64):
     sym_t = 0.01 * torch.randn(sym_R.shape[0], 3, generator=g, dtype=torch.float64)  # any transforms: the test is of the arithmetic
     K = K64.expand(4, 3, 3)
     rep, worst = proj_sym(R_pred, t_pred, R_gt, t_gt, K, pts, sym_R, sym_t), mspd(R_pred, t_pred, R_gt, t_gt, K, pts, sym_R, sym_t)
+
+    def p(x):
+        uvw = x @ K64.numpy().T
+        return uvw[:, :2] / uvw[:, 2:]
+
     for b in range(4):
         P, Rg, tg, Rp, tp = pts.numpy(), R_gt[b].numpy(), t_gt[b].numpy(), R_pred[b].numpy(), t_pred[b].numpy()
         per_sym_mean, per_sym_max = [], []
         for S_R, S_t in zip(sym_R.numpy(), sym_t.numpy()):
-            def p(x):
-                uvw = x @ K64.numpy().T
-                return uvw[:, :2] / uvw[:, 2:]
             d = np.linalg.norm(p(np_transform(P, Rp, tp)) - p(np_transform(P, Rg @ S_R, Rg @ S_t + tg)), axis=1)
             per_sym_mean.append(d.mean())
             per_sym_max.append(d.max())
