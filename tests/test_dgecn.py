@@ -12,7 +12,16 @@ from datamodules.bop import BOPDataModule
 from datamodules.crops import crop_affine, crop_image
 from dgecn.extractors import DGECNExtractor
 from dgecn.geometry import crop_rois, roi_cell_to_image, roi_intrinsics
-from dgecn.losses import focal_loss, keypoint_error_vs_centre, keypoint_loss, photometric_loss, supervised_depth_loss
+from dgecn.losses import (
+    focal_loss,
+    keypoint_error_vs_centre,
+    keypoint_loss,
+    photometric_loss,
+    ssim_dissimilarity,
+    ssim_stats,
+    supervised_depth_loss,
+    unwarped_error,
+)
 from dgecn.modules import DGECN, match_instances, pose_targets
 from dgecn.nets import KNNFeatureAggregation, drn_refine, instances_from_segmentation
 from dgecn.pnp import DGPnP, RansacEPnP
@@ -75,6 +84,28 @@ def test_the_photometric_loss_prefers_the_true_depth(batch):
     for wrong in (gt * 0.85, gt * 1.15, gt * torch.exp(0.1 * torch.randn_like(gt))):
         assert loss_gt < 0.5 * photometric_loss(batch["rgb"], wrong, *args)
 
+
+
+def test_the_photometric_loss_with_its_shared_terms_is_the_same_loss(batch):
+    """The target view's SSIM statistics and the unwarped error, computed once and handed to
+    several depths' losses (as L_d does for its two decoders), give the same values and
+    gradients bit for bit; a wrong ``ident`` shows that it is used."""
+    gt = batch["depth"].clone()
+    gt[gt == 0] = 2.0
+    args = (batch["K"], batch["neighbours_rgb"], batch["neighbours_T"], batch["neighbours_valid"])
+    rgb = batch["rgb"]
+    stats = ssim_stats(rgb)
+    ident = unwarped_error(rgb, batch["neighbours_rgb"], batch["neighbours_valid"], stats)
+    assert ident.shape == gt.shape
+    for depth in (gt, gt * 1.1):
+        d1, d2 = depth.clone().requires_grad_(), depth.clone().requires_grad_()
+        alone, shared = photometric_loss(rgb, d1, *args), photometric_loss(rgb, d2, *args, ident=ident, target_stats=stats)
+        alone.backward()
+        shared.backward()
+        assert torch.equal(alone, shared) and torch.equal(d1.grad, d2.grad)
+    assert torch.equal(ssim_dissimilarity(batch["neighbours_rgb"][:, 0], rgb, stats), ssim_dissimilarity(batch["neighbours_rgb"][:, 0], rgb))
+    no_mask = torch.full_like(ident, float("inf"))  # every pixel counted: the mean over more pixels
+    assert photometric_loss(rgb, gt, *args, ident=no_mask) != photometric_loss(rgb, gt, *args)
 
 def test_drn_removes_replaces_or_keeps_the_uncertain_pixels():
     a = torch.tensor([1.0, 1.0, 2.0, 1.0]).view(1, 1, 2, 2)
@@ -158,6 +189,7 @@ def test_kfa_depends_on_the_3d_neighbourhood_only():
     bent = pts.clone()
     bent[0, 2, 2:4, 2:4] += 0.05
     assert not torch.allclose(kfa(bent, valid)[0, :, 3, 3], f[0, :, 3, 3], atol=1e-4)
+
 
 
 # ---------------------------------------------------------------- extractor

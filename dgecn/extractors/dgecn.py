@@ -34,7 +34,17 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..geometry import backproject, closest_symmetric_pose, crop_rois, project, roi_cell_to_image, roi_intrinsics, transform
-from ..losses import confidence_loss, focal_loss, keypoint_error_vs_centre, keypoint_loss, photometric_loss, smoothness_loss, supervised_depth_loss
+from ..losses import (
+    confidence_loss,
+    focal_loss,
+    keypoint_error_vs_centre,
+    keypoint_loss,
+    photometric_loss,
+    smoothness_loss,
+    ssim_stats,
+    supervised_depth_loss,
+    unwarped_error,
+)
 from ..nets import FPNDecoder, build_backbone
 from ..nets.depth import DepthNet
 from ..nets.kfa import KNNFeatureAggregation
@@ -503,12 +513,15 @@ class DGECNExtractor(nn.Module):
         if self.depth_object_weight != 1 and self.depth_loss_mode != "photometric":
             on_object = (batch["seg"] > 0) & batch["has_seg"].view(-1, 1, 1)
             weight = 1 + (self.depth_object_weight - 1) * on_object[:, None].to(img["depth_a"].dtype)
+        if self.depth_loss_mode in ("photometric", "both"):  # the views' terms that do not depend on the depth: once for both decoders
+            stats = ssim_stats(rgb)
+            ident = unwarped_error(rgb, nbr, batch["neighbours_valid"], stats)
         for k in ("a", "b"):
             depth, disp = img[f"depth_{k}"], img[f"disp_{k}"]
             if self.depth_loss_mode in ("photometric", "both"):
                 d = F.interpolate(depth, size=rgb.shape[-2:], mode="area") if s < 1 else depth
                 q = F.interpolate(disp, size=rgb.shape[-2:], mode="area") if s < 1 else disp
-                total = total + photometric_loss(rgb, d, K, nbr, batch["neighbours_T"], batch["neighbours_valid"]) \
+                total = total + photometric_loss(rgb, d, K, nbr, batch["neighbours_T"], batch["neighbours_valid"], ident=ident, target_stats=stats) \
                     + self.smoothness * smoothness_loss(q, rgb)
             if self.depth_loss_mode in ("supervised", "both"):
                 total = total + supervised_depth_loss(depth, batch["depth"], batch["has_depth"], weight)

@@ -1,6 +1,6 @@
 """Training losses (paper section 3.4): L_d, L_s, L_k and L_p."""
 
-from .depth import photometric_error, photometric_loss, smoothness_loss, ssim_dissimilarity, supervised_depth_loss, warp_view
+from .depth import photometric_error, photometric_loss, smoothness_loss, ssim_dissimilarity, ssim_stats, supervised_depth_loss, unwarped_error, warp_view
 from .keypoint import confidence_loss, keypoint_error_sums, keypoint_error_vs_centre, keypoint_loss
 from .pose import point_matching_loss, reprojection_loss
 from .segmentation import focal_loss
@@ -17,6 +17,8 @@ __all__ = [
     "reprojection_loss",
     "smoothness_loss",
     "ssim_dissimilarity",
+    "ssim_stats",
     "supervised_depth_loss",
+    "unwarped_error",
     "warp_view",
 ]

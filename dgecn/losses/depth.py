@@ -16,25 +16,40 @@ import torch.nn.functional as F
 
 from ..geometry import backproject
 
-__all__ = ["ssim_dissimilarity", "photometric_error", "warp_view", "photometric_loss", "smoothness_loss", "supervised_depth_loss"]
+__all__ = ["ssim_stats", "ssim_dissimilarity", "photometric_error", "warp_view", "unwarped_error", "photometric_loss", "smoothness_loss", "supervised_depth_loss"]
 
 
-def ssim_dissimilarity(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """``(1 - SSIM) / 2`` over 3x3 windows (reflection padded), ``(B, C, H, W)`` in [0, 1]."""
-    pad = lambda t: F.pad(t, (1, 1, 1, 1), mode="reflect")  # noqa: E731
-    mu_x, mu_y = F.avg_pool2d(pad(x), 3, 1), F.avg_pool2d(pad(y), 3, 1)
-    sx = F.avg_pool2d(pad(x * x), 3, 1) - mu_x**2
-    sy = F.avg_pool2d(pad(y * y), 3, 1) - mu_y**2
-    sxy = F.avg_pool2d(pad(x * y), 3, 1) - mu_x * mu_y
+def _pad(t: torch.Tensor) -> torch.Tensor:
+    return F.pad(t, (1, 1, 1, 1), mode="reflect")
+
+
+def ssim_stats(y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The 3x3 windows' mean and variance of ``y (B, C, H, W)`` (reflection padded), both
+    ``(B, C, H, W)``: the target view's half of ``ssim_dissimilarity``, computed once when it is
+    compared with several views."""
+    mu_y = F.avg_pool2d(_pad(y), 3, 1)
+    return mu_y, F.avg_pool2d(_pad(y * y), 3, 1) - mu_y**2
+
+
+def ssim_dissimilarity(x: torch.Tensor, y: torch.Tensor, y_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """``(1 - SSIM) / 2`` over 3x3 windows (reflection padded), ``(B, C, H, W)`` in [0, 1].
+
+    ``y_stats``: ``ssim_stats(y)`` when the caller has it (the same values; not computed again)."""
+    mu_y, sy = ssim_stats(y) if y_stats is None else y_stats
+    mu_x = F.avg_pool2d(_pad(x), 3, 1)
+    sx = F.avg_pool2d(_pad(x * x), 3, 1) - mu_x**2
+    sxy = F.avg_pool2d(_pad(x * y), 3, 1) - mu_x * mu_y
     c1, c2 = 0.01**2, 0.03**2
     s = ((2 * mu_x * mu_y + c1) * (2 * sxy + c2)) / ((mu_x**2 + mu_y**2 + c1) * (sx + sy + c2))
     return ((1 - s) / 2).clamp(0, 1)
 
 
-def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0.85) -> torch.Tensor:
-    """``(B, 1, H, W)``: ``alpha`` SSIM term + ``1 - alpha`` L1, averaged over channels."""
+def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0.85,
+                      target_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """``(B, 1, H, W)``: ``alpha`` SSIM term + ``1 - alpha`` L1, averaged over channels
+    (``target_stats``: ``ssim_stats(target)``, optional)."""
     l1 = (pred - target).abs().mean(1, keepdim=True)
-    return alpha * ssim_dissimilarity(pred, target).mean(1, keepdim=True) + (1 - alpha) * l1
+    return alpha * ssim_dissimilarity(pred, target, target_stats).mean(1, keepdim=True) + (1 - alpha) * l1
 
 
 def warp_view(source: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -61,33 +76,49 @@ def warp_view(source: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T: tor
     return warped, valid[:, None]
 
 
+def unwarped_error(rgb: torch.Tensor, nbr_rgb: torch.Tensor, nbr_valid: torch.Tensor,
+                   target_stats: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+    """``(B, 1, H, W)``: auto-masking's reference, the per-pixel minimum photometric error of the
+    neighbour views left unwarped (``inf`` where an image has none). It does not depend on the
+    depth, so one computation serves every decoder. Shapes as in ``photometric_loss``."""
+    B, S = nbr_valid.shape
+    inf = torch.tensor(float("inf"), device=rgb.device, dtype=rgb.dtype)
+    ident = torch.full_like(rgb[:, :1], float("inf"))
+    for s in range(S):
+        ok = nbr_valid[:, s].view(B, 1, 1, 1)
+        ident = torch.minimum(ident, torch.where(ok, photometric_error(nbr_rgb[:, s], rgb, target_stats=target_stats), inf))
+    return ident
+
+
 def photometric_loss(
     rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, nbr_rgb: torch.Tensor, nbr_T: torch.Tensor, nbr_valid: torch.Tensor,
-    automask: bool = True,
+    automask: bool = True, ident: torch.Tensor | None = None, target_stats: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> torch.Tensor:
     """Mean over counted pixels of the per-pixel minimum photometric error over the neighbours.
 
     Args:
         rgb: ``(B, 3, H, W)`` in [0, 1]; depth ``(B, 1, H, W)`` metres; K ``(B, 3, 3)``;
         nbr_rgb: ``(B, S, 3, H, W)``; nbr_T: ``(B, S, 4, 4)``; nbr_valid: ``(B, S)`` bool.
+        ident: ``unwarped_error(rgb, nbr_rgb, nbr_valid)`` when the caller scores several depths
+            of the same views (computed here otherwise); target_stats: ``ssim_stats(rgb)``,
+            likewise. Either gives the same loss as without it.
 
     Returns:
         scalar; 0 (with a gradient path) when no image has a neighbour.
     """
     B, S = nbr_valid.shape
+    if target_stats is None:
+        target_stats = ssim_stats(rgb)
     inf = torch.tensor(float("inf"), device=rgb.device, dtype=rgb.dtype)
     best = torch.full_like(depth, float("inf"))
-    ident = torch.full_like(depth, float("inf"))
     for s in range(S):
         ok = nbr_valid[:, s].view(B, 1, 1, 1)
         warped, valid = warp_view(nbr_rgb[:, s], depth, K, nbr_T[:, s])
-        e = photometric_error(warped, rgb)
+        e = photometric_error(warped, rgb, target_stats=target_stats)
         best = torch.minimum(best, torch.where(valid & ok, e, inf))
-        if automask:
-            ident = torch.minimum(ident, torch.where(ok, photometric_error(nbr_rgb[:, s], rgb), inf))
     count = torch.isfinite(best)
     if automask:
-        count &= best < ident
+        count &= best < (unwarped_error(rgb, nbr_rgb, nbr_valid, target_stats) if ident is None else ident)
     if not count.any():
         return (depth * 0).sum()
     return best[count].mean()
