@@ -597,8 +597,16 @@ class BOPDataModule(LightningDataModule):
         augment: ``Augment`` fields, or ``null`` for none.
         detections: a BOP detections JSON (absolute, or relative to the root) for the test
             split, used by ``model.test_instances=file``; ``null`` = none.
-        crop, loader and neighbour options: see ``BOPDataset``.
+        crop, loader and neighbour options: see ``BOPDataset``; ``xyz_maps: auto`` also skips
+            the xyz / region targets when ``xyz_targets_wanted`` is false.
+
+    Attributes:
+        xyz_targets_wanted: whether the model reads the per-instance xyz / region maps (GDR-Net's
+            targets). ``dgecn.run.build`` sets it from the model before ``setup``; true until
+            then, so a datamodule used on its own makes every target as before.
     """
+
+    xyz_targets_wanted: bool = True
 
     def __init__(
         self,
@@ -706,6 +714,8 @@ class BOPDataModule(LightningDataModule):
 
     def setup(self, stage: str | None = None) -> None:
         reg = self.registry
+        if self.ds_kwargs["xyz_maps"] == "auto" and not self.xyz_targets_wanted:  # nothing reads them: ~40 % of an item's time on synth
+            self.ds_kwargs = {**self.ds_kwargs, "xyz_maps": "off"}
         if stage in (None, "fit"):
             held = self.holdout_scene_ids() if self.val_split == "holdout" else []
             if held and len(self.train_splits) > 1:  # the held-out scenes belong to the first training split only

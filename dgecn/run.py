@@ -107,6 +107,8 @@ def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     model = instantiate(cfg.model, _partial_=True)(objects=datamodule.objects, image_width=getattr(datamodule, "image_width", 640.0))
     load_backbone_weights(model)
     load_init_from(model)
+    if hasattr(datamodule, "xyz_targets_wanted"):  # a BOP datamodule makes the xyz / region targets only for a model that reads them
+        datamodule.xyz_targets_wanted = bool(model.reads_xyz_targets)
     trainer = instantiate(cfg.trainer, callbacks=_instantiate_group(cfg.get("callbacks")), logger=_instantiate_group(cfg.get("logger")) or False)
     return datamodule, model, trainer
 

@@ -115,6 +115,27 @@ def test_wrong_group_option_lists_the_valid_ones():
     assert all(name in p.stderr for name in ("dgecn", "gdrnet", "pvnet", "segdriven", "simulated"))
 
 
+@pytest.mark.parametrize(("extractor", "xyz_maps", "made"), [("dgecn", "auto", False), ("gdrnet", "auto", True), ("dgecn", "depth", True)])
+def test_the_datamodule_makes_the_xyz_targets_only_for_a_model_that_reads_them(tmp_path_factory, tmp_path, extractor, xyz_maps, made):
+    """``data.xyz_maps=auto`` makes GDR-Net's per-instance xyz / region maps only when the model
+    reads them (``build`` tells the datamodule); an explicit mode makes them anyway."""
+    from dgecn.run import build
+
+    from .synth_fixture import tiny_synth_root
+
+    root = tiny_synth_root(tmp_path_factory)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "model=dgecn", f"extractor={extractor}", "pnp=bpnp", "logger=csv",
+                                          f"paths.output_dir={tmp_path}", f"data.xyz_maps={xyz_maps}", "extractor/backbone=resnet",
+                                          "extractor.backbone.width=0.25", "extractor.roi_size=64", "extractor.out_size=16"])
+    dm, model, _ = build(cfg)
+    assert model.reads_xyz_targets == (extractor == "gdrnet") and dm.xyz_targets_wanted == (extractor == "gdrnet")
+    dm.setup("fit")
+    inst = [i for k in range(len(dm.train_set)) for i in dm.train_set[k]["instances"]]
+    assert bool(sum(float(i["xyz"].abs().sum()) for i in inst) > 0) == made
+    assert bool(any((i["regions"] >= 0).any() for i in inst)) == made
+
+
 @pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "pvnet_uncertainty"),
                                             ("segdriven", "pointnet"), ("gdrnet", "patch"), ("gdrnet", "bpnp")])
 def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, extractor, pnp):

@@ -38,7 +38,7 @@ shift_jitter: 0.25
 num_neighbours: 2
 neighbour_order: pose      # the views least rotated from each view (random viewpoints, not a video: im_id order means nothing)
 min_visib_fract: 0.1
-xyz_maps: auto            # auto | depth | render | off
+xyz_maps: auto            # GDR-Net's xyz / region targets: auto (from the depth where the split has it, else rendered; none for a model that does not read them) | depth | render | off
 detections: null          # a BOP detections JSON for the test split (model.test_instances=file)
 augment:                  # training only; null = off
   color_prob: 0.8

@@ -238,6 +238,10 @@ class DGECNExtractor(nn.Module):
             nn.init.zeros_(self.roi_depth_head[-1].weight)
             nn.init.zeros_(self.roi_depth_head[-1].bias)
 
+    #: whether the losses read the datamodule's per-instance xyz / region maps (``inst["xyz"]``,
+    #: ``inst["regions"]``): GDR-Net's targets. False here: L_k's targets are the projected keypoints.
+    reads_xyz_targets = False
+
     #: what a checkpoint written before an option was recorded means by it
     legacy_checkpoint_options = {"extractor.roi_features": "crop"}
 

@@ -60,6 +60,7 @@ class GDRNetExtractor(DGECNExtractor):
     """
 
     dense_x3d = True
+    reads_xyz_targets = True  # its L_xyz / L_region targets (inst["xyz"], inst["regions"])
     supports_roi_depth = False  # no depth: extractor.roi_depth stays drn
     keypoint_cells = False  # per-cell 3D coordinates, not keypoints: no keypoint diagnostics
     gives_depth_points = False  # feat: RGB only, its 3D points are 0

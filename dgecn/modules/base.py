@@ -228,6 +228,12 @@ class PoseModule(LightningModule, abc.ABC):
     def trains(self) -> bool:
         """Whether fitting changes anything (the module has weights its losses train)."""
 
+    @property
+    def reads_xyz_targets(self) -> bool:
+        """Whether training or evaluation reads the datamodule's per-instance xyz / region maps
+        (an extractor that says so, GDR-Net's); a BOP datamodule skips making them otherwise."""
+        return bool(getattr(getattr(self, "extractor", None), "reads_xyz_targets", False))
+
     @abc.abstractmethod
     def estimate(self, batch: dict) -> PoseEstimate:
         """One pose per row of ``pose_targets(batch)``."""
