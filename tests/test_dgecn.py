@@ -24,6 +24,7 @@ from dgecn.losses import (
 )
 from dgecn.modules import DGECN, match_instances, pose_targets
 from dgecn.nets import KNNFeatureAggregation, drn_refine, instances_from_segmentation
+from dgecn.nets.kfa import knn_indices
 from dgecn.pnp import DGPnP, RansacEPnP
 
 
@@ -190,6 +191,51 @@ def test_kfa_depends_on_the_3d_neighbourhood_only():
     bent[0, 2, 2:4, 2:4] += 0.05
     assert not torch.allclose(kfa(bent, valid)[0, :, 3, 3], f[0, :, 3, 3], atol=1e-4)
 
+
+def _reference_knn_sets(points: torch.Tensor, valid: torch.Tensor, k: int) -> tuple[list[set], list[float]]:
+    """Each valid pixel's k nearest valid pixels by float64 distances (a loop, for the test),
+    and the gap (metres) between its k-th and (k+1)-th distances."""
+    p = points[0].flatten(1).T.double()
+    ok = valid[0].flatten()
+    sets, gaps = [], []
+    for i in range(p.shape[0]):
+        if ok[i]:
+            d = (p - p[i]).norm(dim=1).masked_fill(~ok, float("inf"))
+            order = d.argsort()
+            sets.append(set(order[:k].tolist()))
+            gaps.append(float(d[order[k]] - d[order[k - 1]]))
+    return sets, gaps
+
+
+def test_windowed_neighbour_search_finds_the_exhaustive_neighbours():
+    """The 7x7-window search with its bound gives every valid pixel the k nearest of the whole
+    RoI: on a nearly flat patch (the window holds them), on a steep slope and beside a hole
+    (where the bound sends pixels to the exhaustive search), and in a RoI with fewer valid
+    pixels than k. Depths jittered so that no two distances tie in float64."""
+    torch.manual_seed(0)
+    R, k = 20, 8
+    K = torch.tensor([[150.0, 0.0, 9.5], [0.0, 150.0, 9.5], [0.0, 0.0, 1.0]])[None]
+    v, u = torch.meshgrid(torch.arange(R, dtype=torch.float32), torch.arange(R, dtype=torch.float32), indexing="ij")
+    for z in (0.6 + 0.0005 * torch.rand(R, R),                 # nearly flat
+              0.4 + 0.08 * u + 0.0005 * torch.rand(R, R)):     # steep: 8 cm of depth per cell
+        pts = torch.stack(((u - 9.5) / 150.0 * z, (v - 9.5) / 150.0 * z, z))[None]
+        valid = torch.ones(1, R, R, dtype=torch.bool)
+        valid[0, 5:9, 3:12] = False  # a hole
+        idx = knn_indices(pts, valid, k, K, window=3)
+        assert idx.shape == (1, R * R, k)
+        got = [set(idx[0, i].tolist()) for i in range(R * R) if valid[0].flatten()[i]]
+        ref, gaps = _reference_knn_sets(pts, valid, k)
+        assert got == ref
+        # K=None, the exhaustive search (cdist): the same sets but where cdist's rounding can swap a near-tie
+        full = [set(r.tolist()) for r in knn_indices(pts, valid, k)[0][valid[0].flatten()]]
+        assert all(a == b for a, b, g in zip(full, ref, gaps) if g > 1e-4)
+    few = torch.zeros(1, R, R, dtype=torch.bool)
+    few[0, 2, 2:7] = True  # 5 valid pixels, k = 8: each has the 5 first, then pixels without depth (masked by callers)
+    idx = knn_indices(pts, few, k, K, window=3)
+    for i in few[0].flatten().nonzero()[:, 0].tolist():
+        assert set(idx[0, i, :5].tolist()) == set(few[0].flatten().nonzero()[:, 0].tolist())
+    with pytest.raises(ValueError, match="extractor.kfa.window"):
+        KNNFeatureAggregation(window=0)
 
 
 # ---------------------------------------------------------------- extractor

@@ -360,7 +360,7 @@ class DGECNExtractor(nn.Module):
         if self.use_depth:
             rel = torch.cat((pts[:, :2] / zmed.view(n, 1, 1, 1), (pts[:, 2:] - zmed.view(n, 1, 1, 1)) / zmed.view(n, 1, 1, 1)), 1)
             g_d = self.depth_feat(torch.cat((rel * valid[:, None], valid[:, None].to(rel)), 1))
-            g_l = self.kfa(pts, valid)
+            g_l = self.kfa(pts, valid, K_out)
             fused = self.fuse(torch.cat((g_r, g_d, g_l), 1))
         else:
             fused = self.fuse(g_r)
