@@ -10,7 +10,9 @@ from omegaconf import DictConfig  # noqa: E402
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="eval")
 def main(cfg: DictConfig) -> None:
-    from dgecn.run import evaluate
+    from dgecn.run import configure_runtime, evaluate
+
+    configure_runtime(cfg)
 
     evaluate(cfg)
 

@@ -13,6 +13,9 @@ from omegaconf import DictConfig  # noqa: E402
 @hydra.main(version_base="1.3", config_path="conf", config_name="predict")
 def main(cfg: DictConfig) -> None:
     from datamodules.predict import predict
+    from dgecn.run import configure_runtime
+
+    configure_runtime(cfg)
 
     out = cfg.out or cfg.paths.output_dir
     r = predict(cfg.ckpt_path, cfg.input, out, cfg.get("camera"), cfg.split)

@@ -10,7 +10,9 @@ from omegaconf import DictConfig  # noqa: E402
 
 @hydra.main(version_base="1.3", config_path="conf", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    from dgecn.run import optimized_value, train
+    from dgecn.run import configure_runtime, optimized_value, train
+
+    configure_runtime(cfg)
 
     return optimized_value(train(cfg), cfg.get("optimized_metric"))
 

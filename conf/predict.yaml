@@ -4,6 +4,7 @@ defaults:
   - _self_
   - paths: default
   - hydra: default
+  - runtime: default       # process settings: the C allocator (conf/runtime/default.yaml)
 
 task_name: predict
 ckpt_path: ???           # a train.py run's checkpoint of an image model (model=dgecn)

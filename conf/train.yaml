@@ -12,6 +12,7 @@ defaults:
   - callbacks: default
   - paths: default
   - hydra: default
+  - runtime: default       # process settings: the C allocator (conf/runtime/default.yaml)
   - profile: null          # cpu | paper | cpu_long: run sizes, per data set in conf/sizing/<profile>_<data>.yaml
   - optional sizing: ${profile}_${data}
   - optional pairing: ${extractor}_${pnp}   # an extractor + head pair's own settings: conf/pairing/<extractor>_<pnp>.yaml

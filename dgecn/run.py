@@ -88,6 +88,16 @@ def check_required(cfg: DictConfig) -> None:
         raise ValueError(f"{e.full_key} has no value (??? in its config): set it on the command line, {e.full_key}=...") from None
 
 
+def configure_runtime(cfg: DictConfig) -> None:
+    """The process settings of a command-line run (``conf/runtime``): the C allocator. Called by
+    train.py, eval.py and predict.py, not by ``train`` / ``evaluate`` (a test process keeps its own)."""
+    from .allocator import configure_malloc
+
+    mode = str(cfg.get("runtime", {}).get("malloc", "system"))
+    if configure_malloc(mode):
+        log.info("runtime.malloc=%s: big CPU tensors from the heap, freed memory kept for reuse", mode)
+
+
 def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:
     """Seed, then instantiate datamodule, model, callbacks, loggers and trainer.
 

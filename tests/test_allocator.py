@@ -1,0 +1,54 @@
+"""runtime.malloc: glibc keeps freed big blocks for reuse (checked in subprocesses: the setting
+is process-wide, and the test process keeps glibc's defaults)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+from dgecn.allocator import configure_malloc
+from dgecn.run import configure_runtime
+
+ROOT = Path(__file__).resolve().parents[1]
+
+_FAULTS = """
+import resource, sys, torch
+from dgecn.allocator import configure_malloc
+changed = configure_malloc(sys.argv[1])
+for _ in range(8):  # the first 64 MiB blocks are new pages either way, while the heap settles
+    torch.ones(16 * 2**20).sum()
+r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(8):
+    torch.ones(16 * 2**20).sum()  # allocated, written, freed
+print(changed, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
+"""
+
+
+def _faults(mode: str) -> tuple[bool, int]:
+    out = subprocess.run([sys.executable, "-c", _FAULTS, mode], capture_output=True, text=True, check=True, cwd=ROOT).stdout.split()
+    return out[0] == "True", int(out[1])
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_reuse_serves_a_freed_big_tensor_again_without_new_pages():
+    """Eight 64 MiB tensors one after the other (after eight to settle): with glibc's defaults each
+    is a fresh mmap (16384 page faults of 4 KiB each); with reuse the heap hands the freed block back."""
+    changed, system = _faults("system")
+    assert not changed and system > 8 * 16384 // 2
+    changed, reuse = _faults("reuse")
+    assert changed and reuse < system / 4  # at most a block or two still settling
+
+
+def test_a_bad_malloc_mode_names_the_option():
+    with pytest.raises(ValueError, match="runtime.malloc must be one of reuse|system"):
+        configure_malloc("jemalloc")
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        for name in ("train", "eval", "predict"):
+            cfg = compose(name, overrides=["paths.output_dir=unused", *(["ckpt_path=x", "input=y"] if name == "predict" else [])])
+            assert OmegaConf.select(cfg, "runtime.malloc") == "reuse"
+        cfg = compose("train", overrides=["paths.output_dir=unused", "runtime.malloc=bogus"])
+    with pytest.raises(ValueError, match="runtime.malloc"):
+        configure_runtime(cfg)
