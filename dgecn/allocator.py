@@ -3,10 +3,11 @@
 glibc's malloc serves every block of 32 MB or more (and, with its default dynamic threshold,
 many smaller ones) with a fresh ``mmap`` and gives it back with ``munmap`` when the tensor is
 freed, so a training step touches its largest buffers (KFA's ``(n, C, P, k)`` maps, the
-depth net's activations) as new pages every time: on 2 CPU cores 130-180 thousand page faults
-and 0.55-0.75 s of kernel time a default synth step. ``reuse`` serves them from the heap and
-keeps freed memory for the next step (``M_MMAP_MAX = 0``, a trim threshold of 2 GiB):
-measured 0.75-0.81x the step time at the same peak memory (docs/dgecn_synth_measurements.md).
+depth net's activations) as new pages every time: on 2 CPU cores 130-230 thousand page faults
+and 0.35-0.75 s of kernel time a default synth step. ``reuse`` serves them from the heap and
+keeps freed memory for the next step (``M_MMAP_MAX = 0``, a trim threshold of 2 GiB): 14-19
+thousand page faults, 0.86-0.99x the step time (0.91x on average, alternated in one process),
+peak memory +5 % (docs/dgecn_synth_measurements.md).
 """
 
 from __future__ import annotations
