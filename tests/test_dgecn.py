@@ -442,6 +442,55 @@ def test_keypoint_generalisation_benchmark_fits_a_fixed_batch(root, tmp_path):
         main(["--terms", "photo", f"data.root={root}"])
 
 
+def test_loss_balance_splits_the_gradient_by_term_and_part(dm, batch):
+    """Each weighted term's gradient, part by part: the terms reach the parts they should, their
+    sum is the loss's gradient, a lambda scales its term's norms and nothing else, and the
+    cosine of two terms is that of their gradients over the parameters both reach."""
+    from dgecn.benchmarks.loss_balance import part_of, summarise, term_gradients
+
+    assert part_of("extractor.backbone._blocks.1._bn0.weight") == "extractor.backbone" and part_of("head.out.weight") == "head.out"
+    torch.manual_seed(0)
+    model = DGECN(lambda objects: DGECNExtractor(objects, **SMALL), DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,)),
+                  dm.objects, lambdas={"kp": 0.1}, pose_from_step=0)
+    model.train()
+    lam = dict(model.lambdas)
+    r = term_gradients(model, batch, lam)
+    norms = r["norms"]
+    assert set(norms) == {"depth", "seg", "kp", "pose"}
+    assert "extractor.seg_head" in norms["seg"] and "extractor.seg_head" not in norms["kp"] and "extractor.seg_head" not in norms["depth"]
+    assert "extractor.depth_net" in norms["depth"] and "extractor.corr_head" not in norms["depth"] and "extractor.corr_head" in norms["kp"]
+    assert not any(q.startswith("head.") for q in norms["kp"]) and "head.out" in norms["pose"]
+    assert "extractor.backbone" in norms["seg"] and "extractor.backbone" in norms["kp"]
+    assert {t for t in norms if "head.out" in norms[t]} == {"pose"}
+    # the sum of the terms' gradients is the loss's: its norm from one backward of the whole loss
+    model.zero_grad()
+    model.training_losses(batch)["loss"].backward()
+    whole = sum(float(q.grad.double().pow(2).sum()) for q in model.parameters() if q.grad is not None) ** 0.5
+    assert r["loss_norm"] == pytest.approx(whole, rel=1e-4)
+    # twice lambda_kp: twice its norms, the others as they were, the cosines unchanged
+    r2 = term_gradients(model, batch, lam | {"kp": 0.2})
+    for q, v in norms["kp"].items():
+        assert r2["norms"]["kp"][q] == pytest.approx(2 * v, rel=1e-4)
+    assert r2["norms"]["seg"] == pytest.approx(norms["seg"], rel=1e-4)
+    assert r2["cosine"] == pytest.approx(r["cosine"], abs=1e-4)
+    # the cosine over the shared parameters, recomputed from two separate backward passes
+    grads = {}
+    for t in ("seg", "kp"):
+        model.zero_grad()
+        terms = model.training_losses(batch)
+        (lam[t] * terms[f"loss_{t}"]).backward()
+        grads[t] = {n: q.grad.detach().clone() for n, q in model.named_parameters() if q.grad is not None and q.grad.any()}
+    shared = sorted(set(grads["seg"]) & set(grads["kp"]))
+    a = torch.cat([grads["seg"][n].flatten() for n in shared]).double()
+    b = torch.cat([grads["kp"][n].flatten() for n in shared]).double()
+    assert r["cosine"]["seg|kp"] == pytest.approx(float(a @ b / (a.norm() * b.norm())), abs=1e-4)
+    # the summary: shares on the parts several terms reach sum to 1; clipping counted against the norm
+    s = summarise([r, r2], clip=r["loss_norm"] * 1.0001)
+    assert "extractor.backbone" in s["shares"] and "head.out" not in s["shares"]  # head.out: L_p's alone
+    assert sum(s["shares"]["extractor.backbone"].values()) == pytest.approx(1.0)
+    assert s["clipped"] == 0.5 and summarise([r], clip=None)["clipped"] is None  # r2's larger L_k weight pushes it over
+
+
 def test_lr_scales_and_bn_eval(dm, batch):
     """model.lr_scales: each part's LR is the optimiser's times its factor (the longest matching name
     wins) and the warm-up schedule scales the groups alike; model.bn_eval: that part's BatchNorm
