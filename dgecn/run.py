@@ -282,10 +282,13 @@ def _fit_block(trainer: L.Trainer, model: Any, best: str) -> dict:
     if best and cb is not None:
         import torch
 
-        epoch = torch.load(best, map_location="cpu", weights_only=True).get("epoch")
-        rows = [h for h in history if h["epoch"] == epoch]
+        ckpt = torch.load(best, map_location="cpu", weights_only=True)
+        epoch, step = ckpt.get("epoch"), ckpt.get("global_step")
+        # the validation the checkpoint was saved at: by its step, since a run validated several
+        # times an epoch (trainer.val_check_interval < 1) has several rows of one epoch
+        rows = [h for h in history if h.get("step") == step] or [h for h in history if h["epoch"] == epoch and "step" not in h]
         out["best"] = {"checkpoint": best, "monitor": cb.monitor, "score": float(cb.best_model_score) if cb.best_model_score is not None else None,
-                       **(rows[-1] if rows else {"epoch": epoch})}
+                       **(rows[-1] if rows else {"epoch": epoch, "step": step})}
     return out
 
 

@@ -407,6 +407,30 @@ def test_metrics_json_fit_block_holds_the_best_checkpoints_validation(tmp_path):
     assert best["add_mean"] <= m["fit"]["last_val"]["val/add_mean"] * (1 + 1e-6)  # logged values are float32
 
 
+def test_the_fit_blocks_best_row_is_the_validation_at_the_checkpoints_step(tmp_path):
+    """A run that validates twice an epoch (profile=cpu_long): the best checkpoint's row is the
+    validation at its step, not the last validation of its epoch."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from dgecn.run import _fit_block
+
+    history = [{"epoch": 0, "step": 192, "add_mean": 0.09}, {"epoch": 0, "step": 384, "add_mean": 0.05},
+               {"epoch": 1, "step": 576, "add_mean": 0.035}, {"epoch": 1, "step": 768, "add_mean": 0.036}]
+    ckpt = tmp_path / "epoch_001-step_000576.ckpt"
+    torch.save({"epoch": 1, "global_step": 576}, ckpt)
+    trainer = SimpleNamespace(callback_metrics={"val/add_mean": torch.tensor(0.036)},
+                              checkpoint_callback=SimpleNamespace(monitor="val/add_mean", best_model_score=torch.tensor(0.035)))
+    best = _fit_block(trainer, SimpleNamespace(val_history=history), str(ckpt))["best"]
+    assert best["step"] == 576 and best["add_mean"] == 0.035 == pytest.approx(best["score"])
+    assert best["checkpoint"] == str(ckpt) and best["monitor"] == "val/add_mean"
+    # a checkpoint of a step no validation row has (a history from before rows had steps): its epoch and step, no figures
+    torch.save({"epoch": 1, "global_step": 700}, ckpt)
+    assert {k: v for k, v in _fit_block(trainer, SimpleNamespace(val_history=history), str(ckpt))["best"].items()
+            if k not in ("checkpoint", "monitor", "score")} == {"epoch": 1, "step": 700}
+
+
 def test_a_sweep_on_the_submitit_local_launcher_writes_its_table(tmp_path):
     p = run_cli("train.py", "-m", "hydra/launcher=local", *TINY, "pnp=cluster,ransac_epnp", "task_name=local_sweep",
                 f"hydra.sweep.dir={tmp_path}", "callbacks.rich_progress_bar=null")
