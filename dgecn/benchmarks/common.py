@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-__all__ = ["CONF_DIR", "compose_train", "write_json"]
+__all__ = ["CONF_DIR", "build_model", "compose_train", "write_json"]
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
@@ -16,6 +16,28 @@ def compose_train(overrides: list[str]):
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose("train", overrides=overrides)
+
+
+def build_model(cfg, stage: str, ckpt: str | None = None):
+    """``(datamodule, model)`` of the composed ``cfg`` as ``train.py`` builds them: the data
+    prepared and set up for ``stage`` (``"fit"`` / ``"test"``), the model for its objects, with
+    ``ckpt``'s weights (a checkpoint of another extractor or head: an error naming both; a
+    missing file: an error naming ``--ckpt``) or else the pretrained backbone's."""
+    from hydra.utils import instantiate
+
+    from dgecn.run import load_backbone_weights, load_weights_file
+
+    dm = instantiate(cfg.data)
+    dm.prepare_data()
+    dm.setup(stage)
+    model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
+    if ckpt:
+        state = load_weights_file(ckpt, "--ckpt")
+        model.on_load_checkpoint(state)
+        model.load_state_dict(state.get("state_dict", state))
+    else:
+        load_backbone_weights(model)
+    return dm, model
 
 
 def write_json(path: Path | None, payload: dict) -> None:

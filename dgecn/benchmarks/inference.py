@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from .common import compose_train, write_json
+from .common import build_model, compose_train, write_json
 
 __all__ = ["main", "measure"]
 
@@ -42,10 +42,6 @@ def measure(model, batches: list[dict]) -> dict[str, float]:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from hydra.utils import instantiate
-
-    from dgecn.run import load_weights_file
-
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--ckpt", help="a checkpoint of model=dgecn (state_dict loaded strictly)")
     p.add_argument("--pnp", default="dgpnp", help="pnp config (default dgpnp)")
@@ -54,13 +50,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     p.add_argument("overrides", nargs="*", help="Hydra overrides, e.g. data.batch_size=8 model.test_instances=gt")
     a = p.parse_args(argv)
     cfg = compose_train(["model=dgecn", "extractor=dgecn", f"pnp={a.pnp}", *a.overrides])
-    dm = instantiate(cfg.data)
-    dm.setup("test")
-    model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
-    if a.ckpt:
-        ckpt = load_weights_file(a.ckpt, "--ckpt")
-        model.on_load_checkpoint(ckpt)  # a checkpoint of another extractor / head: an error naming both
-        model.load_state_dict(ckpt.get("state_dict", ckpt))
+    dm, model = build_model(cfg, "test", a.ckpt)
     loader = dm.test_dataloader()
     loader = loader[0] if isinstance(loader, list) else loader
     batches = []

@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from ..losses import keypoint_error_sums
-from .common import compose_train, write_json
+from .common import build_model, compose_train, write_json
 
 __all__ = ["main", "keypoint_ratios", "stream"]
 
@@ -88,16 +88,8 @@ def keypoint_ratios(extractor: nn.Module, batches: Sequence[dict], batch_stats: 
 
 
 def _build(overrides: list[str]):
-    from hydra.utils import instantiate
-
-    from dgecn.run import load_backbone_weights
-
     cfg = compose_train(["model=dgecn", *overrides])
-    dm = instantiate(cfg.data)
-    dm.prepare_data()
-    dm.setup("fit")
-    model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
-    load_backbone_weights(model)
+    dm, model = build_model(cfg, "fit")
     ex = model.extractor
     if not getattr(ex, "keypoint_cells", False):
         raise ValueError(f"extractor={cfg.extractor._target_} gives no per-cell keypoints (keypoint_cells): "

@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .common import compose_train, write_json
+from .common import build_model, compose_train, write_json
 
 __all__ = ["main", "part_of", "term_gradients", "summarise"]
 
@@ -121,10 +121,6 @@ def summarise(rows: Sequence[dict], clip: float | None) -> dict:
 
 
 def main(argv: Sequence[str] | None = None) -> dict:
-    from hydra.utils import instantiate
-
-    from dgecn.run import load_backbone_weights, load_weights_file
-
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--ckpt", help="a checkpoint of model=dgecn (state_dict loaded strictly); default: the initialisation")
     p.add_argument("--batches", type=int, default=3, help="training batches measured (default 3)")
@@ -137,16 +133,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
         p.error("--batches must be >= 1")
     torch.manual_seed(a.seed)
     cfg = compose_train(["model=dgecn", *a.overrides])
-    dm = instantiate(cfg.data)
-    dm.prepare_data()
-    dm.setup("fit")
-    model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
-    if a.ckpt:
-        ckpt = load_weights_file(a.ckpt, "--ckpt")
-        model.on_load_checkpoint(ckpt)  # a checkpoint of another extractor / head: an error naming both
-        model.load_state_dict(ckpt.get("state_dict", ckpt))
-    else:
-        load_backbone_weights(model)
+    dm, model = build_model(cfg, "fit", a.ckpt)
     model.pose_from_step = 10**12 if a.no_pose else 0
     model.train()
     lambdas = dict(model.lambdas)
