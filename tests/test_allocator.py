@@ -14,16 +14,23 @@ from dgecn.run import configure_runtime
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# One thread: with worker threads allocating too, glibc may serve a block from another arena
+# when the main one is busy, which makes the count depend on the load (CI once saw 3 fresh blocks
+# of 8 with reuse). The fewest faults of three rounds of eight blocks is what the setting decides.
 _FAULTS = """
 import resource, sys, torch
+torch.set_num_threads(1)
 from dgecn.allocator import configure_malloc
 changed = configure_malloc(sys.argv[1])
 for _ in range(8):  # the first 64 MiB blocks are new pages either way, while the heap settles
     torch.ones(16 * 2**20).sum()
-r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(8):
-    torch.ones(16 * 2**20).sum()  # allocated, written, freed
-print(changed, resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
+rounds = []
+for _ in range(3):
+    r0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+    for _ in range(8):
+        torch.ones(16 * 2**20).sum()  # allocated, written, freed
+    rounds.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - r0)
+print(changed, min(rounds))
 """
 
 
@@ -34,8 +41,9 @@ def _faults(mode: str) -> tuple[bool, int]:
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
 def test_reuse_serves_a_freed_big_tensor_again_without_new_pages():
-    """Eight 64 MiB tensors one after the other (after eight to settle): with glibc's defaults each
-    is a fresh mmap (16384 page faults of 4 KiB each); with reuse the heap hands the freed block back."""
+    """Eight 64 MiB tensors one after the other (after eight to settle; the fewest of three rounds):
+    with glibc's defaults each is a fresh mmap (16384 page faults of 4 KiB each); with reuse the
+    heap hands the freed block back."""
     changed, system = _faults("system")
     assert not changed and system > 8 * 16384 // 2
     changed, reuse = _faults("reuse")
