@@ -97,16 +97,18 @@ def term_gradients(model: nn.Module, batch: dict, lambdas: dict[str, float]) -> 
 
 
 def summarise(rows: Sequence[dict], clip: float | None) -> dict:
-    """The mean over batches of ``term_gradients`` rows: ``{"norms": {term: {part: mean}},
-    "shares": {part: {term: share}}`` (on the parts more than one term reaches, each term's
-    norm over the sum of the terms' norms there), ``"cosine": {pair: mean}``, ``"loss_norm":
-    [per batch]``, ``"clipped": fraction of batches whose loss_norm exceeds clip`` (None
-    without clipping)}``."""
+    """The mean over batches of ``term_gradients`` rows, a dict of:
+
+    - ``norms``: ``{term: {part: mean norm}}`` (a batch where the term misses the part counts 0);
+    - ``shares``: ``{part: {term: share}}`` on the parts more than one term reaches, each term's
+      norm over the sum of the terms' norms there;
+    - ``cosine``: ``{"a|b": mean}`` over the batches that have the pair;
+    - ``loss_norm``: the whole gradient's norm per batch;
+    - ``clipped``: the fraction of batches whose ``loss_norm`` exceeds ``clip`` (None without).
+    """
     terms = sorted({t for r in rows for t in r["norms"]}, key=TERMS.index)
-    norms = {t: {} for t in terms}
-    for t in terms:
-        parts = sorted({p for r in rows for p in r["norms"].get(t, {})})
-        norms[t] = {p: sum(r["norms"].get(t, {}).get(p, 0.0) for r in rows) / len(rows) for p in parts}
+    norms = {t: {p: sum(r["norms"].get(t, {}).get(p, 0.0) for r in rows) / len(rows)
+                 for p in sorted({p for r in rows for p in r["norms"].get(t, {})})} for t in terms}
     parts = sorted({p for t in terms for p in norms[t]})
     shares = {}
     for p in parts:
