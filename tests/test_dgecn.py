@@ -288,6 +288,27 @@ def test_roi_features_align_resamples_the_image_features_with_one_backbone_pass(
         DGECNExtractor(dm.objects, **{**SMALL, "roi_features": "pool"})
 
 
+def test_roi_context_starts_as_the_papers_head_and_trains(dm, batch):
+    """``extractor.roi_context=2``: with the weights of an extractor without the block, its
+    outputs are that extractor's (the block starts as the identity); L_k reaches the block; a
+    number of levels the grid cannot be halved by is an error naming the option."""
+    torch.manual_seed(0)
+    plain = DGECNExtractor(dm.objects, **SMALL).eval()
+    ctx = DGECNExtractor(dm.objects, **{**SMALL, "roi_context": 2}).eval()
+    missing, unexpected = ctx.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("roi_context.") for k in missing)
+    with torch.no_grad():
+        a, b = plain(batch)["roi"], ctx(batch)["roi"]
+    assert torch.allclose(a["kp_cells"], b["kp_cells"]) and torch.allclose(a["conf"], b["conf"])
+    ctx.train()
+    out = ctx(batch)
+    ctx.losses(out, batch)["loss_kp"].backward()
+    assert all(p.grad is not None for p in ctx.roi_context.parameters())
+    assert ctx.roi_context.up[-1][1].weight.grad.abs().sum() > 0  # the zero scale that opens the block learns
+    with pytest.raises(ValueError, match="extractor.roi_context"):
+        DGECNExtractor(dm.objects, **{**SMALL, "roi_context": 5})  # 16 cells cannot be halved 5 times
+
+
 def test_keypoint_diagnostics_are_the_training_terms_without_gradients(dm, batch):
     """val/kp_vs_centre and val/loss_kp_dist are the numbers the training logs, on the same
     outputs; a batch without masks gives none (not a 0 that reads as exact keypoints)."""

@@ -137,3 +137,26 @@ def test_efficientnet_lite0_loads_the_packaged_imagenet_weights_strictly(tmp_pat
         build_backbone("vgg")
     with pytest.raises(ValueError, match=r"efficientnet_lite0 takes no \['width'\]"):
         build_backbone("efficientnet_lite0", width=0.5)
+
+
+def test_roi_context_starts_as_the_identity_and_widens_what_a_cell_sees():
+    """``RoIContext`` is the identity at its initialisation; once its last BatchNorm is on, a
+    cell's output depends on cells far beyond the 5-cell reach of two 3x3 convolutions; a grid
+    it cannot halve ``levels`` times is an error naming the option."""
+    from dgecn.nets.roi_context import RoIContext
+
+    torch.manual_seed(0)
+    block = RoIContext(8, levels=2).eval()
+    x = torch.randn(2, 8, 16, 16)
+    assert torch.equal(block(x), x)
+    with torch.no_grad():
+        block.up[-1][1].weight.fill_(1.0)
+    x = torch.randn(1, 8, 16, 16, requires_grad=True)
+    block(x)[0, :, 8, 8].sum().backward()  # the centre cell's output ...
+    reach = x.grad[0].abs().sum(0) > 0  # ... and the input cells it depends on
+    assert reach.all()  # the whole 16-cell grid, corners included (two 3x3 convolutions: 5 x 5 cells)
+    assert block(torch.randn(3, 8, 16, 16)).shape == (3, 8, 16, 16)
+    with pytest.raises(ValueError, match="divisible by 8"):
+        RoIContext(8, levels=3)(torch.randn(1, 8, 12, 12))
+    with pytest.raises(ValueError, match="extractor.roi_context"):
+        RoIContext(8, levels=0)

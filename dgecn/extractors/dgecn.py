@@ -48,6 +48,7 @@ from ..losses import (
 from ..nets import FPNDecoder, build_backbone
 from ..nets.depth import DepthNet
 from ..nets.kfa import KNNFeatureAggregation
+from ..nets.roi_context import RoIContext
 from ..nets.segmentation import SegmentationHead, instances_from_segmentation
 from ..objects import ObjectModel, stack_symmetries
 from .base import Correspondences
@@ -120,6 +121,9 @@ class DGECNExtractor(nn.Module):
             equivalent pose (``closest_symmetric_pose``: the one closest to the camera frame),
             not from the annotated one, so they are a function of the image; the PnP head then
             estimates that equivalent pose, which ADD-S and the symmetric L_p accept.
+        roi_context: levels of a ``RoIContext`` block (a small encoder-decoder on the RoI
+            grid, added to the fused features: every cell then sees the whole RoI) between the
+            fusion and the heads; 0 = none (the paper's head). Ours, not the paper's.
     """
 
     #: each group's hypotheses share one 3D point (a keypoint); GDR-Net's do not
@@ -165,6 +169,7 @@ class DGECNExtractor(nn.Module):
         symmetry_aware: bool = False,
         roi_features: str = "crop",
         roi_depth: str = "drn",
+        roi_context: int = 0,
     ) -> None:
         super().__init__()
         if roi_size != 4 * out_size:
@@ -229,6 +234,10 @@ class DGECNExtractor(nn.Module):
         self.depth_feat = nn.Sequential(_conv_bn(4, depth_channels), _conv_bn(depth_channels, depth_channels)) if use_depth else None
         fused_in = fpn_channels + (depth_channels + self.kfa.channels if use_depth else 0)
         self.fuse = nn.Sequential(_conv_bn(fused_in, fuse_channels, 1), _conv_bn(fuse_channels, fuse_channels))
+        if roi_context < 0 or out_size % (2 ** roi_context):
+            raise ValueError(f"extractor.roi_context must be 0 (off) or a number of levels that divides extractor.out_size={out_size} "
+                             f"by 2 each, got {roi_context}")
+        self.roi_context = RoIContext(fuse_channels, roi_context) if roi_context else None
         self.coords, self.class_aware = bool(coords), bool(class_aware)
         outputs = 3 * num_groups * (len(ids) if class_aware else 1)
         self.corr_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels), nn.Conv2d(fuse_channels, outputs, 1))
@@ -364,6 +373,8 @@ class DGECNExtractor(nn.Module):
             fused = self.fuse(torch.cat((g_r, g_d, g_l), 1))
         else:
             fused = self.fuse(g_r)
+        if self.roi_context is not None:
+            fused = self.roi_context(fused)
         u = torch.arange(R, device=g_r.device, dtype=g_r.dtype)
         cell = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
         if self.coords:
