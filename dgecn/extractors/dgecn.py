@@ -45,10 +45,9 @@ from ..losses import (
     supervised_depth_loss,
     unwarped_error,
 )
-from ..nets import FPNDecoder, build_backbone
+from ..nets import FPNDecoder, RoIContext, build_backbone
 from ..nets.depth import DepthNet
 from ..nets.kfa import KNNFeatureAggregation
-from ..nets.roi_context import RoIContext
 from ..nets.segmentation import SegmentationHead, instances_from_segmentation
 from ..objects import ObjectModel, stack_symmetries
 from .base import Correspondences

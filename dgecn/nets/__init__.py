@@ -1,4 +1,4 @@
-"""Image networks of the extractors: backbones (ResNet, EfficientNet-Lite0), FPN, depth net + DRN, segmentation, KFA."""
+"""Image networks of the extractors: backbones (ResNet, EfficientNet-Lite0), FPN, depth net + DRN, segmentation, KFA, the RoI context block."""
 
 from .backbones import BACKBONES, build_backbone
 from .depth import DepthDecoder, DepthNet, disparity_to_depth, drn_refine
@@ -6,6 +6,7 @@ from .efficientnet import EfficientNetLite0
 from .fpn import FPNDecoder
 from .kfa import KNNFeatureAggregation
 from .resnet import RESNET_LAYERS, BackboneWeightsError, BasicBlock, Bottleneck, ResNet
+from .roi_context import RoIContext
 from .segmentation import SegmentationHead, instances_from_segmentation
 
 __all__ = [
@@ -21,6 +22,7 @@ __all__ = [
     "FPNDecoder",
     "KNNFeatureAggregation",
     "ResNet",
+    "RoIContext",
     "SegmentationHead",
     "disparity_to_depth",
     "drn_refine",
