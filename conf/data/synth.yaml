@@ -40,7 +40,7 @@ neighbour_order: pose      # the views least rotated from each view (random view
 min_visib_fract: 0.1
 xyz_maps: auto            # GDR-Net's xyz / region targets: auto (from the depth where the split has it, else rendered; none for a model that does not read them) | depth | render | off
 detections: null          # a BOP detections JSON for the test split (model.test_instances=file)
-augment:                  # training only; null = off
+augment:                  # training only; null = off (python train.py: the same val curve, test 22.3 % against 22.4 %; docs/dgecn_synth_measurements.md)
   color_prob: 0.8
   brightness: 0.3
   contrast: 0.3
