@@ -21,8 +21,8 @@ roi_features: align       # align: the full image's FPN features resampled on th
 roi_depth: drn            # drn: the hypotheses' 3D points from the DRN depth (the paper) | refine: that depth x exp(r), r per cell from
                           # a head on the fused RoI features + log(DRN median / (diameter x f / roi_scale)), trained on the GT depth (model.lambdas.roi_depth)
                           # (ours). Measured: it lowers the hypotheses' depth error on the objects 0.047 -> 0.042, python train.py 22.5 % (the log)
-roi_context: 0            # levels of a RoI-wide encoder-decoder between the fusion and the heads (2: 32 -> 16 -> 8 cells and back; every cell
-                          # sees the whole RoI); 0 = none, the paper's head (ours; docs/dgecn_synth_measurements.md)
+roi_context: 0            # levels of a RoI-wide encoder-decoder between the fusion and the heads (2: 32 -> 16 -> 8 cells and back; a cell
+                          # sees about 20 of the 32 cells, not 5); 0 = none, the paper's head (ours; docs/dgecn_synth_measurements.md)
 use_depth: true           # Table 4: the depth features G_d and G_l in the extractor
 depth_net: null           # run the depth net (L_d; the hypotheses' 3D points for DG-PnP) without G_d/G_l too; null = use_depth
 depth:

@@ -121,7 +121,7 @@ class DGECNExtractor(nn.Module):
             not from the annotated one, so they are a function of the image; the PnP head then
             estimates that equivalent pose, which ADD-S and the symmetric L_p accept.
         roi_context: levels of a ``RoIContext`` block (a small encoder-decoder on the RoI
-            grid, added to the fused features: every cell then sees the whole RoI) between the
+            grid, added to the fused features: a cell then sees most of the RoI) between the
             fusion and the heads; 0 = none (the paper's head). Ours, not the paper's.
     """
 

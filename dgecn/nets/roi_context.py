@@ -23,9 +23,9 @@ class RoIContext(nn.Module):
     field of about 20 cells, at 3 more than the grid) rather than the 5 cells of the fusion's
     and the head's two 3x3 convolutions; no convolution runs at the full grid, so at 2 levels the
     block costs about 1.3 times one more 3x3 there (forward + backward, 40 RoIs of 64 channels:
-    0.083 s against 0.064 s on 2 CPU cores). The last BatchNorm (no ReLU after it) has its scale at 0, so
-    the block starts as the identity (the RoI features pass unchanged until it has learned something;
-    the ``zero_init_residual`` of torchvision's ResNet).
+    0.083 s against 0.064 s on 2 CPU cores). The last BatchNorm (no ReLU after it) has its scale
+    at 0, so the block starts as the identity (the RoI features pass unchanged until it has
+    learned something; the ``zero_init_residual`` of torchvision's ResNet).
 
     Ours, not the paper's (its head is SegDriven's, whose RoI features come from a backbone run on
     the crop; ``extractor.roi_features=align`` resamples the full image's stride-4 map, whose
