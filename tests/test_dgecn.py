@@ -309,6 +309,62 @@ def test_roi_context_starts_as_the_papers_head_and_trains(dm, batch):
         DGECNExtractor(dm.objects, **{**SMALL, "roi_context": 5})  # 16 cells cannot be halved 5 times
 
 
+def test_xyz_aux_regresses_the_model_coordinates_beside_the_papers_keypoints(dm, batch):
+    """``extractor.xyz_aux=true``: with a plain extractor's weights its keypoints and confidences
+    are that extractor's (the head only adds a term); it asks the datamodule for the xyz maps;
+    ``loss_xyz`` is the L1 of the normalised coordinates on the visible cells alone; it trains
+    the head and the shared fused features, not the keypoint head; a batch without xyz maps is an
+    error naming data.xyz_maps."""
+    torch.manual_seed(0)
+    plain = DGECNExtractor(dm.objects, **SMALL).eval()
+    aux = DGECNExtractor(dm.objects, **{**SMALL, "xyz_aux": True}).eval()
+    assert not plain.reads_xyz_targets and aux.reads_xyz_targets
+    missing, unexpected = aux.load_state_dict(plain.state_dict(), strict=False)
+    assert not unexpected and missing and all(k.startswith("xyz_head.") for k in missing)
+    with torch.no_grad():
+        a, b = plain(batch)["roi"], aux(batch)["roi"]
+    assert torch.equal(a["kp_cells"], b["kp_cells"]) and torch.equal(a["conf"], b["conf"])
+    assert b["xyz_norm"].shape == (batch["inst"]["obj_id"].shape[0], 3, 16, 16) and 0 < b["xyz_norm"].min() and b["xyz_norm"].max() < 1
+    # the term's values: exact coordinates on the visible cells give 0 whatever lies outside them; +0.1 everywhere gives 0.1
+    rois = aux.gt_rois(batch)
+    from dgecn.extractors.dense_targets import pool_dense_targets
+
+    inst = batch["inst"]
+    xyz_t, mask_t, _ = pool_dense_targets(inst["xyz"], inst["mask_visib"], inst["regions"], inst["has_mask"], 16, "test")
+    assert mask_t.sum() > 20
+    cls = aux.class_of[rois["obj_id"]] - 1
+    exact = (xyz_t - aux.xyz_min[cls][..., None, None]) / aux.xyz_extent[cls][..., None, None]
+    outside = torch.where(mask_t[:, None], exact, torch.full_like(exact, 7.0))
+    assert aux.xyz_loss(outside, batch, rois).item() == pytest.approx(0.0, abs=1e-7)
+    assert aux.xyz_loss(exact + 0.1, batch, rois).item() == pytest.approx(0.1, rel=1e-4)
+    # what it trains
+    aux.train()
+    terms = aux.losses(aux(batch), batch)
+    assert terms["loss_xyz"].item() > 0.05
+    terms["loss_xyz"].backward()
+    assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in aux.xyz_head.parameters() if p.dim() > 1)
+    assert aux.fuse[0][0].weight.grad.abs().sum() > 0
+    assert all(p.grad is None for p in aux.corr_head.parameters())
+    no_xyz = {**batch, "inst": {**inst, "xyz": torch.zeros_like(inst["xyz"])}}
+    with pytest.raises(ValueError, match="data.xyz_maps"):
+        aux.losses(aux(no_xyz), no_xyz)
+    from dgecn.extractors import GDRNetExtractor, PVNetExtractor
+
+    for other in (GDRNetExtractor, PVNetExtractor):  # their own forward_rois would never run the head
+        with pytest.raises(ValueError, match="xyz_aux must be false"):
+            other(dm.objects, **{**SMALL, "use_depth": False, "xyz_aux": True})
+
+
+def test_the_module_weighs_the_xyz_term_by_its_lambda(dm, batch):
+    torch.manual_seed(0)
+    model = DGECN(lambda objects: DGECNExtractor(objects, **{**SMALL, "xyz_aux": True}), RansacEPnP(), dm.objects,
+                  lambdas={"kp": 0.1, "xyz": 0.5})
+    terms = model.training_losses(batch)
+    expect = terms["loss_depth"] + terms["loss_seg"] + 0.1 * terms["loss_kp"] + 0.5 * terms["loss_xyz"]
+    assert torch.allclose(terms["loss"], expect)
+    assert model.reads_xyz_targets
+
+
 def test_keypoint_diagnostics_are_the_training_terms_without_gradients(dm, batch):
     """val/kp_vs_centre and val/loss_kp_dist are the numbers the training logs, on the same
     outputs; a batch without masks gives none (not a 0 that reads as exact keypoints)."""

@@ -32,5 +32,6 @@ model:
     kp: 0.0
     pose: 0.0
     roi_depth: 0.0
+    xyz: 0.0
 trainer:
   max_epochs: 1

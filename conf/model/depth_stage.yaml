@@ -9,3 +9,4 @@ lambdas:
   kp: 0.0
   pose: 0.0
   roi_depth: 0.0
+  xyz: 0.0

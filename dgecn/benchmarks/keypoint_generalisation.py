@@ -45,7 +45,7 @@ from .common import build_model, compose_train, write_json
 
 __all__ = ["main", "keypoint_ratios", "stream"]
 
-TERMS = ("depth", "seg", "kp")
+TERMS = ("depth", "seg", "kp", "xyz")
 
 
 def stream(loader: Iterable[dict]) -> Iterator[dict]:
@@ -103,7 +103,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--steps", type=int, default=300, help="optimiser steps (default 300)")
     p.add_argument("--every", type=int, default=50, help="measure the probes every this many steps (default 50)")
-    p.add_argument("--terms", default="kp", help="comma-separated loss terms trained: kp, seg, depth (default kp)")
+    p.add_argument("--terms", default="kp", help="comma-separated loss terms trained: kp, seg, depth, xyz (extractor.xyz_aux=true) (default kp)")
     p.add_argument("--fixed-batch", action="store_true", help="train on the first batch only (can the head fit it at all?)")
     p.add_argument("--probe-batches", type=int, default=4, help="training batches set aside per measurement (default 4)")
     p.add_argument("--csv", type=Path, help="write one row per measurement here")

@@ -51,6 +51,7 @@ from ..nets.kfa import KNNFeatureAggregation
 from ..nets.segmentation import SegmentationHead, instances_from_segmentation
 from ..objects import ObjectModel, stack_symmetries
 from .base import Correspondences
+from .dense_targets import pool_dense_targets
 
 __all__ = ["DGECNExtractor", "IMAGENET_MEAN", "IMAGENET_STD"]
 
@@ -123,6 +124,12 @@ class DGECNExtractor(nn.Module):
         roi_context: levels of a ``RoIContext`` block (a small encoder-decoder on the RoI
             grid, added to the fused features: a cell then sees most of the RoI) between the
             fusion and the heads; 0 = none (the paper's head). Ours, not the paper's.
+        xyz_aux: an auxiliary head beside the correspondence head that regresses, per cell,
+            the model-frame coordinates of the surface point it sees (GDR-Net's dense xyz map,
+            normalised by the object's extent; class-aware like the correspondence head),
+            trained by ``loss_xyz`` (L1 in the GT visible mask, ``model.lambdas.xyz``) on the
+            datamodule's xyz targets. It only shapes the shared features: the hypotheses stay
+            the keypoint offsets. Ours, not the paper's.
     """
 
     #: each group's hypotheses share one 3D point (a keypoint); GDR-Net's do not
@@ -131,6 +138,9 @@ class DGECNExtractor(nn.Module):
     keypoint_cells = True
     #: ``roi_depth=refine`` is available (the subclasses without depth keep ``drn``)
     supports_roi_depth = True
+    #: ``xyz_aux`` is available (its head reads ``forward_rois``' fused features; the subclasses
+    #: with their own ``forward_rois`` do not run it)
+    supports_xyz_aux = True
 
     @property
     def gives_depth_points(self) -> bool:
@@ -142,6 +152,12 @@ class DGECNExtractor(nn.Module):
     def map_channels(self) -> int | None:
         """Channels of ``Correspondences.maps`` (2 offsets + a confidence per keypoint), or None."""
         return 3 * self.num_groups
+
+    @property
+    def reads_xyz_targets(self) -> bool:
+        """Whether the losses read the datamodule's per-instance xyz maps (``inst["xyz"]``):
+        with ``xyz_aux`` (L_k's targets are the projected keypoints)."""
+        return self.xyz_head is not None
 
     def __init__(
         self,
@@ -169,6 +185,7 @@ class DGECNExtractor(nn.Module):
         roi_features: str = "crop",
         roi_depth: str = "drn",
         roi_context: int = 0,
+        xyz_aux: bool = False,
     ) -> None:
         super().__init__()
         if roi_size != 4 * out_size:
@@ -189,6 +206,8 @@ class DGECNExtractor(nn.Module):
         if roi_depth != "drn" and not self.supports_roi_depth:
             raise ValueError(f"extractor.roi_depth={roi_depth} is DGECN's RoI depth head; {type(self).__name__} has no depth (roi_depth must be drn)")
         self.roi_depth = roi_depth
+        if xyz_aux and not self.supports_xyz_aux:
+            raise ValueError(f"extractor.xyz_aux=true is DGECN's auxiliary xyz head; {type(self).__name__} does not run it (xyz_aux must be false)")
         depth = dict(depth or {})
         self.depth_loss_mode = depth.pop("loss", "photometric")
         self.smoothness = float(depth.pop("smoothness", 1e-3))
@@ -210,6 +229,10 @@ class DGECNExtractor(nn.Module):
         self.register_buffer("keypoints", torch.stack([objects[i].keypoints[:num_groups].float() for i in ids]), persistent=False)
         self.register_buffer("diameters", torch.tensor([float(objects[i].diameter) for i in ids]), persistent=False)  # (O,) metres
         self.register_buffer("centres", torch.stack([objects[i].keypoints[-1].float() for i in ids]), persistent=False)  # (O, 3): the last keypoint
+        lo = torch.stack([objects[i].points.float().min(0).values for i in ids])
+        hi = torch.stack([objects[i].points.float().max(0).values for i in ids])
+        self.register_buffer("xyz_min", lo, persistent=False)  # (O, 3) metres: the model's bounding box, for normalised xyz
+        self.register_buffer("xyz_extent", (hi - lo).clamp_min(1e-6), persistent=False)
         self.symmetry_aware = bool(symmetry_aware)
         sym_R, sym_t = stack_symmetries(objects, ids)
         self.register_buffer("sym_R", sym_R, persistent=False)  # (O, S, 3, 3)
@@ -240,15 +263,13 @@ class DGECNExtractor(nn.Module):
         self.coords, self.class_aware = bool(coords), bool(class_aware)
         outputs = 3 * num_groups * (len(ids) if class_aware else 1)
         self.corr_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels), nn.Conv2d(fuse_channels, outputs, 1))
+        self.xyz_head = (nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords, fuse_channels),
+                                       nn.Conv2d(fuse_channels, 3 * (len(ids) if class_aware else 1), 1)) if xyz_aux else None)
         if roi_depth == "refine":  # one log-correction per cell (per object when class-aware), from 0 (= the DRN's depth)
             self.roi_depth_head = nn.Sequential(_conv_bn(fuse_channels + 2 * self.coords + 1, depth_channels),
                                                 nn.Conv2d(depth_channels, len(ids) if class_aware else 1, 1))
             nn.init.zeros_(self.roi_depth_head[-1].weight)
             nn.init.zeros_(self.roi_depth_head[-1].bias)
-
-    #: whether the losses read the datamodule's per-instance xyz / region maps (``inst["xyz"]``,
-    #: ``inst["regions"]``): GDR-Net's targets. False here: L_k's targets are the projected keypoints.
-    reads_xyz_targets = False
 
     #: what a checkpoint written before an option was recorded means by it
     legacy_checkpoint_options = {"extractor.roi_features": "crop"}
@@ -307,7 +328,10 @@ class DGECNExtractor(nn.Module):
         """Per-RoI maps on the ``out_size`` grid: offsets, confidences, mask probability, points."""
         out = self.roi_features(batch, image_out, rois)
         n, R = rois["obj_id"].shape[0], self.out_size
-        raw = self.head_outputs(out.pop("fused"), rois).view(n, self.num_groups, 3, R, R)
+        fused = out.pop("fused")
+        if self.xyz_head is not None:  # (n, 3, R, R) in [0, 1] of the object's bounding box
+            out["xyz_norm"] = torch.sigmoid(self.class_slice(self.xyz_head(fused), rois))
+        raw = self.head_outputs(fused, rois).view(n, self.num_groups, 3, R, R)
         out["kp_cells"] = out["cells"] + raw[:, :, :2].permute(0, 1, 3, 4, 2) * self.out_size  # (n, G, R, R, 2) grid cells
         out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
         return out
@@ -402,7 +426,7 @@ class DGECNExtractor(nn.Module):
     # ------------------------------------------------------------------ losses
     def losses(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
         """Unweighted terms ``loss_depth`` (with depth), ``loss_seg``, ``loss_roi_depth`` (with
-        ``roi_depth=refine``), ``loss_kp`` (L_k + the confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
+        ``roi_depth=refine``), ``loss_xyz`` (with ``xyz_aux``), ``loss_kp`` (L_k + the confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
         diagnostic ``kp_vs_centre`` (``keypoint_error_vs_centre``: about 1 while the head only
         knows where the object is, not how it is turned)."""
         img, roi, rois = outputs["image"], outputs["roi"], outputs["rois"]
@@ -419,7 +443,21 @@ class DGECNExtractor(nn.Module):
         terms["loss_kp_dist"] = dist.detach()
         terms["kp_vs_centre"] = keypoint_error_vs_centre(roi["kp_cells"].detach(), kp_gt, self.gt_centre_cells(batch, roi), mask)
         terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
+        if self.xyz_head is not None:
+            terms["loss_xyz"] = self.xyz_loss(roi["xyz_norm"], batch, rois)
         return terms
+
+    def xyz_loss(self, xyz_norm: torch.Tensor, batch: dict, rois: dict) -> torch.Tensor:
+        """``xyz_aux``'s term: L1 between ``xyz_norm (n, 3, R, R)`` and the GT model coordinates
+        normalised by the object's bounding box, on the cells of the GT visible mask (GDR-Net's
+        L_xyz)."""
+        inst = batch["inst"]
+        xyz_t, mask_t, _ = pool_dense_targets(inst["xyz"], inst["mask_visib"], inst["regions"], inst["has_mask"],
+                                              self.out_size, "extractor.xyz_aux")
+        cls = self.class_of[rois["obj_id"]] - 1
+        norm_t = (xyz_t - self.xyz_min[cls][..., None, None]) / self.xyz_extent[cls][..., None, None]
+        m = mask_t[:, None].expand_as(norm_t)
+        return (xyz_norm[m] - norm_t[m]).abs().mean() if m.any() else xyz_norm.sum() * 0
 
     @torch.no_grad()
     def keypoint_diagnostics(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:

@@ -41,6 +41,7 @@ from torch import nn
 from ..geometry import roi_cell_to_image
 from ..objects import ObjectModel
 from .base import Correspondences
+from .dense_targets import pool_dense_targets
 from .dgecn import DGECNExtractor, _conv_bn
 
 __all__ = ["GDRNetExtractor"]
@@ -62,6 +63,7 @@ class GDRNetExtractor(DGECNExtractor):
     dense_x3d = True
     reads_xyz_targets = True  # its L_xyz / L_region targets (inst["xyz"], inst["regions"])
     supports_roi_depth = False  # no depth: extractor.roi_depth stays drn
+    supports_xyz_aux = False  # its own forward_rois: extractor.xyz_aux stays false
     keypoint_cells = False  # per-cell 3D coordinates, not keypoints: no keypoint diagnostics
     gives_depth_points = False  # feat: RGB only, its 3D points are 0
 
@@ -81,10 +83,6 @@ class GDRNetExtractor(DGECNExtractor):
             raise ValueError(f"extractor.map_channels must be 5 + extractor.num_regions = {5 + self.num_regions}, got {map_channels}")
         self.weights = {"xyz": float(xyz_weight), "mask": float(mask_weight), "region": float(region_weight)}
         ids = self.obj_ids.tolist()
-        lo = torch.stack([objects[i].points.float().min(0).values for i in ids])
-        hi = torch.stack([objects[i].points.float().max(0).values for i in ids])
-        self.register_buffer("xyz_min", lo, persistent=False)
-        self.register_buffer("xyz_extent", (hi - lo).clamp_min(1e-6), persistent=False)
         if self.symmetry_aware:
             bad = [i for i in ids if objects[i].regions is None or objects[i].regions.shape[0] != self.num_regions]
             if bad:
@@ -114,21 +112,11 @@ class GDRNetExtractor(DGECNExtractor):
     def _targets(self, batch: dict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The datamodule's per-instance targets on this grid: ``xyz (n, 3, R, R)`` metres,
         ``mask (n, R, R)`` bool, ``regions (n, R, R)`` long (-1 = none)."""
-        inst, R = batch["inst"], self.out_size
-        xyz, mask, regions = inst["xyz"], inst["mask_visib"], inst["regions"]
+        inst = batch["inst"]
+        xyz, regions = inst["xyz"], inst["regions"]
         if self.symmetry_aware:
             xyz, regions = self._canonical_maps(batch, xyz, regions)
-        S = xyz.shape[-1]
-        if S == R:
-            return xyz, mask & inst["has_mask"].view(-1, 1, 1), regions
-        if S % R:
-            raise ValueError(f"extractor=gdrnet: data.out_size ({S}) must be a multiple of extractor.out_size ({R}) for its xyz / region targets")
-        f = S // R
-        known = (xyz.abs().sum(1, keepdim=True) > 0).to(xyz.dtype)
-        xyz_r = F.avg_pool2d(xyz * known, f) / F.avg_pool2d(known, f).clamp_min(1e-6)
-        mask_r = F.avg_pool2d(mask[:, None].to(xyz.dtype), f)[:, 0] >= 0.5
-        regions_r = regions[:, f // 2 :: f, f // 2 :: f]  # the label at each coarse cell's centre
-        return xyz_r, mask_r & (regions_r >= 0) & inst["has_mask"].view(-1, 1, 1), regions_r
+        return pool_dense_targets(xyz, inst["mask_visib"], regions, inst["has_mask"], self.out_size, "extractor=gdrnet")
 
     def _canonical_maps(self, batch: dict, xyz: torch.Tensor, regions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The maps of ``target_pose`` (the canonical equivalent pose) from those of the annotated

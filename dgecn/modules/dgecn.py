@@ -19,7 +19,7 @@ __all__ = ["DGECN", "match_instances"]
 
 log = logging.getLogger(__name__)
 
-LAMBDA_KEYS = ("depth", "seg", "kp", "pose", "roi_depth")
+LAMBDA_KEYS = ("depth", "seg", "kp", "pose", "roi_depth", "xyz")
 
 
 def match_instances(t_image: torch.Tensor, t_obj: torch.Tensor, p_image: torch.Tensor, p_obj: torch.Tensor, p_score: torch.Tensor) -> torch.Tensor:
@@ -41,7 +41,7 @@ def known_gt_depth(batch: dict) -> torch.Tensor:
 def with_gt_depth(image_out: dict[str, torch.Tensor], batch: dict) -> dict[str, torch.Tensor]:
     """``image_out`` with its ``depth (B, 1, H, W)`` metres replaced by the batch's GT depth where
     that is known (> 0, in images with ``has_depth``); the DRN's elsewhere (``model.test_depth=gt``),
-    and ``depth_gt_known (B, 1, H, W)`` bool, where it is (an RoI depth head, ``extractor.roi_depth=site``,
+    and ``depth_gt_known (B, 1, H, W)`` bool, where it is (an RoI depth head, ``extractor.roi_depth=refine``,
     then reads the GT there too)."""
     if "depth" not in image_out:
         raise ValueError("model.test_depth=gt replaces the extractor's depth map, and this extractor has none (it runs no depth net: extractor.use_depth=false without extractor.depth_net=true)")
@@ -68,9 +68,9 @@ class DGECN(PoseModule):
             ``_partial_``: it is built for the dataset's objects).
         head: the PnP head.
         objects: ``obj_id -> ObjectModel``.
-        lambdas: ``{depth, seg, kp, pose, roi_depth}``: the weights l1..l4 of L_d, L_s, L_k, L_p
-            (the paper gives no values; see conf/model/dgecn.yaml) and of ``loss_roi_depth``
-            (``extractor.roi_depth=site``, our addition). ``pose`` is used as 0 for a head that
+        lambdas: ``{depth, seg, kp, pose, roi_depth, xyz}``: the weights l1..l4 of L_d, L_s, L_k,
+            L_p (the paper gives no values; see conf/model/dgecn.yaml) and of ``loss_roi_depth``
+            (``extractor.roi_depth=refine``) and ``loss_xyz`` (``extractor.xyz_aux``), our additions. ``pose`` is used as 0 for a head that
             is not differentiable (RANSAC-EPnP): the extractor then trains on its own losses.
         pose_from_step: L_p is added from this training step on (the head first sees
             correspondences that have started to make sense).
@@ -206,8 +206,10 @@ class DGECN(PoseModule):
         loss = lam["seg"] * terms["loss_seg"] + lam["kp"] * terms["loss_kp"]
         if "loss_depth" in terms:
             loss = loss + lam["depth"] * terms["loss_depth"]
-        if "loss_roi_depth" in terms:  # extractor.roi_depth=site
+        if "loss_roi_depth" in terms:  # extractor.roi_depth=refine
             loss = loss + lam["roi_depth"] * terms["loss_roi_depth"]
+        if "loss_xyz" in terms:  # extractor.xyz_aux
+            loss = loss + lam["xyz"] * terms["loss_xyz"]
         if lam["pose"] > 0 and self.global_step >= self.pose_from_step:
             corr = self.extractor.correspondences(out, batch)
             if not self.pose_grad_x2d:
