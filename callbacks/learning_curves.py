@@ -5,7 +5,7 @@ since the fit started) and ``train/*`` every ``trainer.log_every_n_steps`` steps
 turns one or more run directories into one table and one figure:
 
 * ``<out>.csv``: one row per (run, validation): ``run, step, elapsed_s`` and every ``val/``
-  scalar of that step, plus the latest ``train/loss*`` and ``train/kp_*`` values logged at or before it;
+  scalar of that step, plus the latest ``train/loss*``, ``train/kp_*`` and ``train/xyz_*`` values logged at or before it;
 * ``<out>.png``: val ADD(-S)@0.1d against wall time, val mean ADD against steps, and the
   training loss against steps, one line per run.
 
@@ -26,7 +26,7 @@ __all__ = ["read_scalars", "curve_rows", "run_label", "write_curves", "find_runs
 
 # what the three panels plot
 RECALL_TAG, ERROR_TAG, TRAIN_LOSS_TAG = "val/add_recall_0.1d", "val/add_mean", "train/loss"
-TRAIN_PREFIXES = ("train/loss", "train/kp_")  # the losses and the keypoint diagnostics (train/kp_vs_centre)
+TRAIN_PREFIXES = ("train/loss", "train/kp_", "train/xyz_")  # the losses and the diagnostics (train/kp_vs_centre, train/xyz_vs_centre)
 
 
 def read_scalars(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
@@ -56,7 +56,7 @@ def read_scalars(run_dir: str | Path) -> dict[str, list[tuple[int, float]]]:
 def curve_rows(scalars: dict[str, list[tuple[int, float]]], label: str) -> list[dict[str, float | int | str]]:
     """One row per validation step (the steps at which ``val/elapsed_s`` or, without it,
     ``val/add_mean`` was logged): ``run``, ``step``, ``elapsed_s`` (None when not logged),
-    every ``val/`` scalar at that step, and each ``train/loss*`` / ``train/kp_*`` scalar's last value at or
+    every ``val/`` scalar at that step, and each ``train/loss*`` / ``train/kp_*`` / ``train/xyz_*`` scalar's last value at or
     before it."""
     anchor = "val/elapsed_s" if "val/elapsed_s" in scalars else next((t for t in (ERROR_TAG, RECALL_TAG) if t in scalars), None)
     if anchor is None:

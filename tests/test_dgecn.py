@@ -328,19 +328,25 @@ def test_xyz_aux_regresses_the_model_coordinates_beside_the_papers_keypoints(dm,
     # the term's values: exact coordinates on the visible cells give 0 whatever lies outside them; +0.1 everywhere gives 0.1
     rois = aux.gt_rois(batch)
     from dgecn.extractors.dense_targets import pool_dense_targets
+    from dgecn.losses import xyz_loss
 
     inst = batch["inst"]
     xyz_t, mask_t, _ = pool_dense_targets(inst["xyz"], inst["mask_visib"], inst["regions"], inst["has_mask"], 16, "test")
     assert mask_t.sum() > 20
     cls = aux.class_of[rois["obj_id"]] - 1
     exact = (xyz_t - aux.xyz_min[cls][..., None, None]) / aux.xyz_extent[cls][..., None, None]
+    norm_t, cells = aux.xyz_targets(batch, rois)
+    assert torch.equal(cells, mask_t) and torch.allclose(norm_t[mask_t[:, None].expand_as(norm_t)], exact[mask_t[:, None].expand_as(exact)])
     outside = torch.where(mask_t[:, None], exact, torch.full_like(exact, 7.0))
-    assert aux.xyz_loss(outside, batch, rois).item() == pytest.approx(0.0, abs=1e-7)
-    assert aux.xyz_loss(exact + 0.1, batch, rois).item() == pytest.approx(0.1, rel=1e-4)
+    assert xyz_loss(outside, norm_t, cells).item() == pytest.approx(0.0, abs=1e-7)
+    assert xyz_loss(exact + 0.1, norm_t, cells).item() == pytest.approx(0.1, rel=1e-4)
     # what it trains
     aux.train()
     terms = aux.losses(aux(batch), batch)
     assert terms["loss_xyz"].item() > 0.05
+    assert 0.5 < terms["xyz_vs_centre"].item() < 2 and not terms["xyz_vs_centre"].requires_grad  # an untrained head is no better than the centre
+    diag = aux.keypoint_diagnostics(aux(batch), batch)  # the validation's view: the same terms without gradients
+    assert set(diag) == {"loss_kp_dist", "kp_vs_centre", "loss_xyz", "xyz_vs_centre"} and not any(v.requires_grad for v in diag.values())
     terms["loss_xyz"].backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in aux.xyz_head.parameters() if p.dim() > 1)
     assert aux.fuse[0][0].weight.grad.abs().sum() > 0
@@ -348,11 +354,30 @@ def test_xyz_aux_regresses_the_model_coordinates_beside_the_papers_keypoints(dm,
     no_xyz = {**batch, "inst": {**inst, "xyz": torch.zeros_like(inst["xyz"])}}
     with pytest.raises(ValueError, match="data.xyz_maps"):
         aux.losses(aux(no_xyz), no_xyz)
+    assert set(aux.keypoint_diagnostics(aux(no_xyz), no_xyz)) == {"loss_kp_dist", "kp_vs_centre"}  # a split without xyz maps: no xyz figures
     from dgecn.extractors import GDRNetExtractor, PVNetExtractor
 
     for other in (GDRNetExtractor, PVNetExtractor):  # their own forward_rois would never run the head
         with pytest.raises(ValueError, match="xyz_aux must be false"):
             other(dm.objects, **{**SMALL, "use_depth": False, "xyz_aux": True})
+
+
+def test_xyz_error_vs_centre_is_1_for_the_boxs_centre_and_0_when_exact():
+    """The pose-blind reference of the xyz head: the box's centre everywhere reads 1, exact
+    coordinates 0, half-way between them 0.5; cells outside the mask do not count; no cell gives
+    0, not a NaN."""
+    from dgecn.losses import xyz_error_vs_centre
+
+    g = torch.Generator().manual_seed(0)
+    target = torch.rand(3, 3, 8, 8, generator=g)
+    mask = torch.rand(3, 8, 8, generator=g) > 0.4
+    centre = torch.full_like(target, 0.5)
+    assert xyz_error_vs_centre(centre, target, mask).item() == pytest.approx(1.0, rel=1e-6)
+    assert xyz_error_vs_centre(target, target, mask).item() == pytest.approx(0.0, abs=1e-7)
+    assert xyz_error_vs_centre((target + centre) / 2, target, mask).item() == pytest.approx(0.5, rel=1e-5)
+    wild_outside = torch.where(mask[:, None], target, torch.full_like(target, 9.0))
+    assert xyz_error_vs_centre(wild_outside, target, mask).item() == pytest.approx(0.0, abs=1e-7)
+    assert xyz_error_vs_centre(centre, target, torch.zeros_like(mask)).item() == 0.0
 
 
 def test_the_module_weighs_the_xyz_term_by_its_lambda(dm, batch):

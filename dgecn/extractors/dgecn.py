@@ -44,6 +44,8 @@ from ..losses import (
     ssim_stats,
     supervised_depth_loss,
     unwarped_error,
+    xyz_error_vs_centre,
+    xyz_loss,
 )
 from ..nets import FPNDecoder, RoIContext, build_backbone
 from ..nets.depth import DepthNet
@@ -427,8 +429,9 @@ class DGECNExtractor(nn.Module):
     def losses(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
         """Unweighted terms ``loss_depth`` (with depth), ``loss_seg``, ``loss_roi_depth`` (with
         ``roi_depth=refine``), ``loss_xyz`` (with ``xyz_aux``), ``loss_kp`` (L_k + the confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
-        diagnostic ``kp_vs_centre`` (``keypoint_error_vs_centre``: about 1 while the head only
-        knows where the object is, not how it is turned)."""
+        diagnostics ``kp_vs_centre`` (``keypoint_error_vs_centre``: about 1 while the head only
+        knows where the object is, not how it is turned) and, with ``xyz_aux``, ``xyz_vs_centre``
+        (``xyz_error_vs_centre``, the same question of the xyz head)."""
         img, roi, rois = outputs["image"], outputs["roi"], outputs["rois"]
         terms: dict[str, torch.Tensor] = {}
         if self.depth_net is not None:
@@ -444,25 +447,26 @@ class DGECNExtractor(nn.Module):
         terms["kp_vs_centre"] = keypoint_error_vs_centre(roi["kp_cells"].detach(), kp_gt, self.gt_centre_cells(batch, roi), mask)
         terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
         if self.xyz_head is not None:
-            terms["loss_xyz"] = self.xyz_loss(roi["xyz_norm"], batch, rois)
+            xyz_t, xyz_mask = self.xyz_targets(batch, rois)
+            terms["loss_xyz"] = xyz_loss(roi["xyz_norm"], xyz_t, xyz_mask)
+            terms["xyz_vs_centre"] = xyz_error_vs_centre(roi["xyz_norm"].detach(), xyz_t, xyz_mask)
         return terms
 
-    def xyz_loss(self, xyz_norm: torch.Tensor, batch: dict, rois: dict) -> torch.Tensor:
-        """``xyz_aux``'s term: L1 between ``xyz_norm (n, 3, R, R)`` and the GT model coordinates
-        normalised by the object's bounding box, on the cells of the GT visible mask (GDR-Net's
-        L_xyz)."""
+    def xyz_targets(self, batch: dict, rois: dict) -> tuple[torch.Tensor, torch.Tensor]:
+        """``xyz_aux``'s targets on the RoI grid: ``(n, 3, R, R)`` the GT model coordinates
+        normalised by the object's bounding box (unitless; [0, 1] but for a few per cent of
+        depth-map noise at the box's faces) and ``(n, R, R)`` bool, the cells that have one (the
+        GT visible mask)."""
         inst = batch["inst"]
         xyz_t, mask_t, _ = pool_dense_targets(inst["xyz"], inst["mask_visib"], inst["regions"], inst["has_mask"],
                                               self.out_size, "extractor.xyz_aux")
         cls = self.class_of[rois["obj_id"]] - 1
-        norm_t = (xyz_t - self.xyz_min[cls][..., None, None]) / self.xyz_extent[cls][..., None, None]
-        m = mask_t[:, None].expand_as(norm_t)
-        return (xyz_norm[m] - norm_t[m]).abs().mean() if m.any() else xyz_norm.sum() * 0
+        return (xyz_t - self.xyz_min[cls][..., None, None]) / self.xyz_extent[cls][..., None, None], mask_t
 
     @torch.no_grad()
     def keypoint_diagnostics(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
         """``loss_kp_dist`` (L_k, grid cells) and ``kp_vs_centre`` of ``outputs`` made on the GT
-        RoIs, without gradients: the validation's view of the training diagnostics (a falling
+        RoIs (with ``xyz_aux`` also ``loss_xyz`` and ``xyz_vs_centre``, where the batch has xyz maps), without gradients: the validation's view of the training diagnostics (a falling
         ``train/kp_vs_centre`` beside a flat ``val/kp_vs_centre`` is a head that memorises its
         training images). Empty for a batch without masks (not a 0 that reads as exact keypoints).
         Only for extractors with ``keypoint_cells``."""
@@ -471,8 +475,12 @@ class DGECNExtractor(nn.Module):
         if not mask.any():
             return {}
         kp_gt = self.gt_keypoint_cells(batch, roi)
-        return {"loss_kp_dist": keypoint_loss(roi["kp_cells"], kp_gt, mask),
-                "kp_vs_centre": keypoint_error_vs_centre(roi["kp_cells"], kp_gt, self.gt_centre_cells(batch, roi), mask)}
+        out = {"loss_kp_dist": keypoint_loss(roi["kp_cells"], kp_gt, mask),
+               "kp_vs_centre": keypoint_error_vs_centre(roi["kp_cells"], kp_gt, self.gt_centre_cells(batch, roi), mask)}
+        if self.xyz_head is not None and bool(batch["inst"]["xyz"].abs().amax() > 0):  # a split without xyz maps: no xyz figures
+            xyz_t, xyz_mask = self.xyz_targets(batch, rois)
+            out |= {"loss_xyz": xyz_loss(roi["xyz_norm"], xyz_t, xyz_mask), "xyz_vs_centre": xyz_error_vs_centre(roi["xyz_norm"], xyz_t, xyz_mask)}
+        return out
 
     def gt_object_depth_cells(self, batch: dict, rois: dict) -> torch.Tensor:
         """``(n, 1, R, R)`` metres: the GT depth on each RoI's grid, on the cells of its object's

@@ -39,6 +39,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..geometry import roi_cell_to_image
+from ..losses import xyz_loss
 from ..objects import ObjectModel
 from .base import Correspondences
 from .dense_targets import pool_dense_targets
@@ -145,9 +146,8 @@ class GDRNetExtractor(DGECNExtractor):
         xyz_t, mask_t, reg_t = self._targets(batch)
         cls = self.class_of[rois["obj_id"]] - 1
         norm_t = (xyz_t - self.xyz_min[cls][..., None, None]) / self.xyz_extent[cls][..., None, None]
-        m = mask_t[:, None].expand_as(norm_t)
         zero = roi["xyz_norm"].sum() * 0
-        terms["loss_xyz"] = (roi["xyz_norm"][m] - norm_t[m]).abs().mean() if m.any() else zero
+        terms["loss_xyz"] = xyz_loss(roi["xyz_norm"], norm_t, mask_t)
         terms["loss_mask"] = F.binary_cross_entropy_with_logits(roi["vis_logit"], mask_t.to(roi["vis_logit"].dtype))
         target = torch.where(mask_t, reg_t + 1, torch.zeros_like(reg_t))  # class 0 = background
         terms["loss_region"] = F.cross_entropy(roi["region_logits"], target.clamp(0, self.num_regions)) if mask_t.any() else zero
