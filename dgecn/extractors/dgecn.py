@@ -460,8 +460,13 @@ class DGECNExtractor(nn.Module):
         inst = batch["inst"]
         xyz_t, mask_t, _ = pool_dense_targets(inst["xyz"], inst["mask_visib"], inst["regions"], inst["has_mask"],
                                               self.out_size, "extractor.xyz_aux")
-        cls = self.class_of[rois["obj_id"]] - 1
-        return (xyz_t - self.xyz_min[cls][..., None, None]) / self.xyz_extent[cls][..., None, None], mask_t
+        return self.normalise_xyz(xyz_t, rois["obj_id"]), mask_t
+
+    def normalise_xyz(self, xyz: torch.Tensor, obj_id: torch.Tensor) -> torch.Tensor:
+        """``xyz (n, 3, R, R)`` model-frame metres -> ``(xyz - min) / extent`` of each row's
+        object's bounding box (``obj_id (n,)``), unitless."""
+        cls = self.class_of[obj_id] - 1
+        return (xyz - self.xyz_min[cls][..., None, None]) / self.xyz_extent[cls][..., None, None]
 
     @torch.no_grad()
     def keypoint_diagnostics(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:

@@ -144,8 +144,7 @@ class GDRNetExtractor(DGECNExtractor):
         img, roi, rois = outputs["image"], outputs["roi"], outputs["rois"]
         terms = {"loss_seg": self.seg_loss(img, batch)}
         xyz_t, mask_t, reg_t = self._targets(batch)
-        cls = self.class_of[rois["obj_id"]] - 1
-        norm_t = (xyz_t - self.xyz_min[cls][..., None, None]) / self.xyz_extent[cls][..., None, None]
+        norm_t = self.normalise_xyz(xyz_t, rois["obj_id"])
         zero = roi["xyz_norm"].sum() * 0
         terms["loss_xyz"] = xyz_loss(roi["xyz_norm"], norm_t, mask_t)
         terms["loss_mask"] = F.binary_cross_entropy_with_logits(roi["vis_logit"], mask_t.to(roi["vis_logit"].dtype))
