@@ -12,7 +12,7 @@ lambdas:
   kp: 0.1
   pose: 1.0
   roi_depth: 1.0           # extractor.roi_depth=refine: its log-L1 on the GT depth (our addition; ~0.05-0.5, as L_d)
-  xyz: 1.0                 # extractor.xyz_aux: L1 on the normalised model coordinates (our addition; ~0.3 at the start, as GDR-Net's L_xyz at 1)
+  xyz: 1.0                 # extractor.xyz_aux: L1 on the normalised model coordinates (our addition; ~0.3 at the start; GDR-Net's paper weighs its L_xyz at 1)
 pose_from_step: 200
 pose_grad_x2d: true        # L_p's gradient reaches the hypotheses' 2D positions (the keypoints); false: they learn from L_k alone
 test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) | file (data.detections)
