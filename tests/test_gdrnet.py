@@ -7,6 +7,8 @@ import pytest
 import torch
 
 from dgecn.extractors import GDRNetExtractor
+from dgecn.modules import DGECN
+from dgecn.pnp import RansacEPnP
 from dgecn.pnp.oracle import solve_pnp_inliers
 
 SMALL = dict(backbone={"depth": 18, "width": 0.25}, fpn_channels=16, roi_size=64, out_size=16, fuse_channels=16, num_hypotheses=16, num_regions=64)
@@ -31,6 +33,19 @@ def test_gdrnet_losses_and_both_forms(dm, batch):
         GDRNetExtractor(dm.objects, **SMALL, map_channels=10)
     with pytest.raises(ValueError, match="no depth"):
         GDRNetExtractor(dm.objects, **SMALL, use_depth=True)
+
+
+def test_the_module_sums_gdrnets_terms_once_through_lambda_kp(dm, batch):
+    """L = l2 L_s + l3 loss_kp: GDR-Net's loss_xyz, loss_mask and loss_region are inside its
+    loss_kp (by the extractor's weights) and are logged detached; the module does not add its
+    loss_xyz again through model.lambdas.xyz (DGECN's xyz_aux term)."""
+    torch.manual_seed(0)
+    model = DGECN(lambda objects: GDRNetExtractor(objects, **SMALL, xyz_weight=2.0, mask_weight=0.5, region_weight=3.0),
+                  RansacEPnP(), dm.objects, lambdas={"seg": 1.0, "kp": 0.1, "xyz": 7.0})
+    terms = model.training_losses(batch)
+    assert torch.allclose(terms["loss_kp"], 2.0 * terms["loss_xyz"] + 0.5 * terms["loss_mask"] + 3.0 * terms["loss_region"])
+    assert torch.allclose(terms["loss"], terms["loss_seg"] + 0.1 * terms["loss_kp"])
+    assert not terms["loss_xyz"].requires_grad and terms["loss"].requires_grad
 
 
 def test_the_gt_maps_give_the_gt_pose_through_the_sparse_form(dm, batch):

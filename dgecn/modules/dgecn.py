@@ -208,7 +208,7 @@ class DGECN(PoseModule):
             loss = loss + lam["depth"] * terms["loss_depth"]
         if "loss_roi_depth" in terms:  # extractor.roi_depth=refine
             loss = loss + lam["roi_depth"] * terms["loss_roi_depth"]
-        if "loss_xyz" in terms:  # extractor.xyz_aux
+        if getattr(self.extractor, "xyz_head", None) is not None:  # extractor.xyz_aux (GDR-Net's loss_xyz is inside its loss_kp, logged detached)
             loss = loss + lam["xyz"] * terms["loss_xyz"]
         if lam["pose"] > 0 and self.global_step >= self.pose_from_step:
             corr = self.extractor.correspondences(out, batch)
