@@ -10,8 +10,12 @@ defaults:
 _target_: dgecn.extractors.GDRNetExtractor
 use_depth: false
 num_regions: ${oc.select:data.num_regions,64}
-xyz_weight: 1.0           # the three terms of loss_kp (x model.lambdas.kp)
-mask_weight: 1.0
-region_weight: 1.0
+# The three terms of loss_kp, which the module weighs by model.lambdas.kp (0.1, set for DGECN's L_k in grid
+# cells): 10 x 0.1 = 1 each, GDR-Net's own weights beside L_p at 1 (its L = L_pose + L_geom). At 1 x 0.1,
+# L_p (~0.3) outweighed them tenfold from pose_from_step on and the run gave no pose: 0.0 % against 8.4 %
+# with these (docs/dgecn_synth_measurements.md).
+xyz_weight: 10.0
+mask_weight: 10.0
+region_weight: 10.0
 # symmetry_aware (dgecn.yaml's, false): true re-expresses the xyz and region targets of symmetric objects in their
 # canonical equivalent pose (ours; GDR-Net trains on the annotated pose)
