@@ -56,7 +56,9 @@ class GDRNetExtractor(DGECNExtractor):
         num_regions: surface regions (``data.num_regions``).
         map_channels: the dense form's channel count, ``5 + num_regions`` (checked; set
             ``pnp.in_channels`` to it for Patch-PnP on the maps).
-        xyz_weight, mask_weight, region_weight: the three terms inside ``loss_kp``.
+        xyz_weight, mask_weight, region_weight: the three terms inside ``loss_kp``, which the
+            module weighs again by ``model.lambdas.kp`` (conf/extractor/gdrnet.yaml sets 10 each,
+            so that 10 x 0.1 = 1 beside L_p, GDR-Net's own balance).
         **kwargs: ``DGECNExtractor`` arguments; ``use_depth`` must stay false; with
             ``symmetry_aware`` every object needs its ``regions`` centres (``num_regions`` of them).
     """
