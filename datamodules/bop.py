@@ -13,18 +13,14 @@ photometric loss compares the neighbours, warped, with it (as Monodepth2 feeds t
 the jittered frame and computes its loss on the original ones). Without augmentation the key
 is absent and ``rgb`` is that image.
 
-Relative motion of a neighbour view: ``X_nbr = T_rel[:3, :3] X + T_rel[:3, 3]`` for a point
-``X`` in this view's camera frame (metres). It comes from ``cam_R_w2c/cam_t_w2c`` when both
-views have them, else from the poses of the objects seen in both views (the scene is static);
-a pair whose per-object estimates disagree (> ``pair_rot_tol`` degrees or ``pair_trans_tol``
-metres) is not used.
+The scene index and the neighbour views' pairing live in ``bop_scenes``, the augmentation in
+``augment``; their names are re-exported here.
 """
 
 from __future__ import annotations
 
 import logging
 from collections.abc import Collection, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +31,8 @@ from lightning import LightningDataModule
 from torch.utils.data import DataLoader, Dataset
 
 from . import bop_io
+from .augment import Augment
+from .bop_scenes import LAYOUT, SceneData, closest_views, relative_motion, rotation_angle_deg, scan_split
 from .checks import check_int, check_number
 from .crops import crop_affine, crop_image, dynamic_zoom_in, xywh_to_center_side
 from .registry import ObjectRegistry
@@ -43,173 +41,6 @@ from .resumable import EpochShuffleSampler, ResumableDataLoader
 log = logging.getLogger(__name__)
 
 __all__ = ["BOPDataModule", "BOPDataset", "Augment", "closest_views", "collate_bop", "relative_motion", "rotation_angle_deg", "scan_split"]
-
-LAYOUT = (
-    "<root>/models_eval/models_info.json and obj_XXXXXX.ply, "
-    "<root>/<split>/<scene 6 digits>/{rgb|gray}/, scene_gt.json, scene_camera.json "
-    "[, scene_gt_info.json, depth/, mask_visib/]"
-)
-
-
-# ------------------------------------------------------------------------------ index
-@dataclass
-class SceneData:
-    split: str
-    scene_id: int
-    path: Path
-    gt: dict[int, list[dict]]
-    info: dict[int, list[dict]] | None
-    camera: dict[int, dict]
-    rgb_dir: str
-    rgb_ext: dict[int, str] = field(default_factory=dict)
-    has_depth: bool = False
-    has_masks: bool = False
-
-
-def scan_split(root: Path, split: str) -> list[SceneData]:
-    """Every scene of ``root/split``; raises with the expected layout when it is missing."""
-    d = root / split
-    if not d.is_dir():
-        have = sorted(p.name for p in root.iterdir() if p.is_dir()) if root.is_dir() else []
-        raise FileNotFoundError(f"split {split!r} not found: no folder {d} (the root has {have}); expected {LAYOUT}")
-    scenes = []
-    for sd in sorted(p for p in d.iterdir() if p.is_dir() and p.name.isdigit()):
-        gt_path, cam_path = sd / "scene_gt.json", sd / "scene_camera.json"
-        for p in (gt_path, cam_path):
-            if not p.is_file():
-                raise FileNotFoundError(f"{p} is missing; expected {LAYOUT}")
-        info_path = sd / "scene_gt_info.json"
-        rgb_dir = "rgb" if (sd / "rgb").is_dir() else "gray" if (sd / "gray").is_dir() else None
-        if rgb_dir is None:
-            raise FileNotFoundError(f"{sd} has no rgb/ (or gray/) folder; expected {LAYOUT}")
-        exts = {}
-        for f in (sd / rgb_dir).iterdir():
-            if f.stem.isdigit() and f.suffix.lower() in (".png", ".jpg", ".jpeg", ".tif"):
-                exts[int(f.stem)] = f.suffix
-        scenes.append(
-            SceneData(
-                split=split,
-                scene_id=int(sd.name),
-                path=sd,
-                gt=bop_io.load_scene_gt(gt_path),
-                info=bop_io.load_scene_gt_info(info_path) if info_path.is_file() else None,
-                camera=bop_io.load_scene_camera(cam_path),
-                rgb_dir=rgb_dir,
-                rgb_ext=exts,
-                has_depth=(sd / "depth").is_dir(),
-                has_masks=(sd / "mask_visib").is_dir(),
-            )
-        )
-    if not scenes:
-        raise FileNotFoundError(f"{d} holds no scene folders (000000, 000001, ...); expected {LAYOUT}")
-    return scenes
-
-
-def _pose4(R: np.ndarray, t: np.ndarray) -> np.ndarray:
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
-    return T
-
-
-def _rot_angle_deg(R: np.ndarray) -> float:
-    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1.0, 1.0))))
-
-
-def relative_motion(
-    scene: SceneData, src: int, dst: int, rot_tol_deg: float = 2.0, trans_tol: float = 0.01
-) -> np.ndarray | None:
-    """``(4, 4)`` camera motion from view ``src`` to view ``dst`` of a static scene, or ``None``.
-
-    From the world-to-camera poses when both views have them; else from every object seen in
-    both (``T_dst_m2c T_src_m2c^-1``), which must agree within the tolerances.
-    """
-    cs, cd = scene.camera[src], scene.camera[dst]
-    if "R_w2c" in cs and "R_w2c" in cd:
-        return _pose4(cd["R_w2c"], cd["t_w2c"]) @ np.linalg.inv(_pose4(cs["R_w2c"], cs["t_w2c"]))
-    by_obj_s = {}
-    for g in scene.gt.get(src, []):
-        by_obj_s.setdefault(g["obj_id"], []).append(g)
-    ests = []
-    for g in scene.gt.get(dst, []):
-        same = by_obj_s.get(g["obj_id"], [])
-        if len(same) == 1:  # ambiguous with several instances of one object
-            ests.append(_pose4(g["R"], g["t"]) @ np.linalg.inv(_pose4(same[0]["R"], same[0]["t"])))
-    if not ests:
-        return None
-    ref = ests[0]
-    for T in ests[1:]:
-        if _rot_angle_deg(T[:3, :3] @ ref[:3, :3].T) > rot_tol_deg or np.linalg.norm(T[:3, 3] - ref[:3, 3]) > trans_tol:
-            return None
-    return ref
-
-
-# ----------------------------------------------------------------------- augmentation
-@dataclass
-class Augment:
-    """Training-only photometric augmentation (all probabilities / strengths configurable).
-
-    Attributes:
-        color_prob: chance of a colour jitter: brightness x U(1 -+ brightness), contrast
-            x U(1 -+ contrast), saturation x U(1 -+ saturation).
-        blur_prob: chance of a Gaussian blur with sigma ~ U(0.3, blur_sigma) pixels.
-        noise_prob: chance of additive Gaussian noise of std ~ U(0, noise_std).
-        bg_prob: chance of replacing the background (pixels outside every visible mask) with
-            random smooth colour noise; only where the split has masks.
-    """
-
-    color_prob: float = 0.8
-    brightness: float = 0.3
-    contrast: float = 0.3
-    saturation: float = 0.3
-    blur_prob: float = 0.3
-    blur_sigma: float = 1.5
-    noise_prob: float = 0.3
-    noise_std: float = 0.03
-    bg_prob: float = 0.3
-
-    def __call__(self, rgb: np.ndarray, fg: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
-        """``rgb (H, W, 3)`` float [0, 1]; ``fg (H, W)`` bool union of visible masks or ``None``."""
-        out = rgb
-        if fg is not None and rng.random() < self.bg_prob:
-            H, W = fg.shape
-            small = rng.uniform(0, 1, (max(H // 16, 2), max(W // 16, 2), 3)).astype(np.float32)
-            bg = cv2.resize(small, (W, H), interpolation=cv2.INTER_CUBIC).clip(0, 1)
-            out = np.where(fg[..., None], out, bg)
-        if rng.random() < self.color_prob:
-            b = rng.uniform(1 - self.brightness, 1 + self.brightness)
-            c = rng.uniform(1 - self.contrast, 1 + self.contrast)
-            s = rng.uniform(1 - self.saturation, 1 + self.saturation)
-            mean = out.mean()
-            out = (out - mean) * c + mean
-            gray = out.mean(-1, keepdims=True)
-            out = (gray + (out - gray) * s) * b
-        if rng.random() < self.blur_prob:
-            out = cv2.GaussianBlur(out.astype(np.float32), (0, 0), rng.uniform(0.3, self.blur_sigma))
-        if rng.random() < self.noise_prob:
-            out = out + rng.normal(0, rng.uniform(0, self.noise_std), out.shape)
-        return np.clip(out, 0, 1).astype(np.float32)
-
-
-def rotation_angle_deg(T: np.ndarray) -> float:
-    """The rotation angle (degrees) of a ``(4, 4)`` or ``(3, 3)`` motion."""
-    c = (np.trace(np.asarray(T)[:3, :3]) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
-def closest_views(sc: SceneData, im_id: int, n: int) -> list[tuple[int, np.ndarray]]:
-    """The ``n`` other views of the scene whose camera is least rotated from ``im_id``'s (ties:
-    the shorter baseline), with their relative motion; views without one are skipped. The
-    cameras of a static scene look at it, so their rotation is the viewpoint change, and the
-    photometric loss needs the smallest one."""
-    found = []
-    for j in sc.gt:
-        if j == im_id or j not in sc.rgb_ext:
-            continue
-        T = relative_motion(sc, im_id, j)
-        if T is not None:
-            found.append((rotation_angle_deg(T), float(np.linalg.norm(T[:3, 3])), j, T))
-    found.sort(key=lambda f: f[:3])
-    return [(j, T) for _, _, j, T in found[:n]]
 
 
 # ---------------------------------------------------------------------------- dataset

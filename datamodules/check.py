@@ -21,7 +21,7 @@ import cv2
 import numpy as np
 
 from . import bop_io
-from .bop import LAYOUT, scan_split
+from .bop_scenes import LAYOUT, scan_split
 
 __all__ = ["check_dataset", "main"]
 

@@ -74,7 +74,7 @@ def find_images(input_path: str | Path, camera: str | Path | None, split: str = 
     if not p.exists():
         raise FileNotFoundError(f"input={input_path}: no such file or folder")
     if p.is_dir() and (p / split).is_dir() and any(d.name.isdigit() for d in (p / split).iterdir()):
-        from .bop import scan_split
+        from .bop_scenes import scan_split
 
         items = []
         for sc in scan_split(p, split):

@@ -10,7 +10,8 @@ import pytest
 import torch
 
 from datamodules import bop_io
-from datamodules.bop import Augment, BOPDataModule, BOPDataset, collate_bop
+from datamodules.augment import Augment
+from datamodules.bop import BOPDataModule, BOPDataset, collate_bop
 from datamodules.check import check_dataset
 from datamodules.crops import crop_affine, crop_image
 from datamodules.registry import ObjectRegistry

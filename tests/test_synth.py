@@ -12,7 +12,7 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from datamodules import bop_io
-from datamodules.bop import relative_motion, scan_split
+from datamodules.bop_scenes import relative_motion, scan_split
 from datamodules.synth import SynthParams, dataset_dir, ensure_dataset, generate
 
 from .conftest import ROOT
@@ -193,7 +193,8 @@ def test_clip_views_give_every_view_a_close_neighbour_and_pose_order_finds_it(tm
     """``clip_views=2``: views 2k and 2k+1 are 4-8 deg apart (one camera path), the paths start
     from independent viewpoints; ``neighbour_order=pose`` picks the path's other view first,
     where the im_id order (a video's) would take the next path's."""
-    from datamodules.bop import BOPDataset, closest_views, rotation_angle_deg
+    from datamodules.bop import BOPDataset
+    from datamodules.bop_scenes import closest_views, rotation_angle_deg
     from datamodules.registry import ObjectRegistry
 
     params = SynthParams(scenes=1, test_scenes=0, val_scenes=0, views=6, clip_views=2, width=64, height=48, focal=70.0, num_objects=2, seed=5)
