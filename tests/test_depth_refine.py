@@ -185,9 +185,9 @@ def test_the_module_moves_poses_along_their_rays_and_names_a_wrong_option(dm, ba
     assert torch.allclose(a.R[v], b.R[v])
     assert (torch.linalg.cross(a.t[v], b.t[v]).norm(dim=1) < 1e-5 * a.t[v].norm(dim=1) ** 2).all()
     assert ((a.t[v] - b.t[v]).norm(dim=1) > 1e-4).any()
-    with pytest.raises(ValueError, match="model.test_refine must be none or depth, got 'icp'"):
-        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="icp")
-    with pytest.raises(ValueError, match="model.test_refine=depth compares the model with the hypotheses' 3D points"):
+    with pytest.raises(ValueError, match="model.test_refine must be none, depth or icp, got 'ransac'"):
+        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="ransac")
+    with pytest.raises(ValueError, match="model.test_refine=depth compares the model with the 3D points"):
         DGECN(lambda objects: DGECNExtractor(objects, **{**SMALL, "use_depth": False}), RansacEPnP(), dm.objects, test_refine="depth",
               depth_refine=kw["depth_refine"])
     with pytest.raises(ValueError, match="model.depth_refine needs exactly"):

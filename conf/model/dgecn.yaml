@@ -17,14 +17,26 @@ pose_from_step: 200
 pose_grad_x2d: true        # L_p's gradient reaches the hypotheses' 2D positions (the keypoints); false: they learn from L_k alone
 test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) | file (data.detections)
 test_depth: pred          # pred (the DRN) | gt: val/test read the GT depth map where known (the pose a perfect depth net would give)
-test_refine: none         # none | depth: val/test move each pose along its ray until the model rendered at it meets the hypotheses' 3D points
-                          # in depth (dgecn/pnp/depth_refine.py). With exact depth (test_depth=gt, RGB-D) +2.8..+6.0 points on three 576-step
+test_refine: none         # none | depth | icp (ours, not the paper's; off by default, the paper's method): at val/test
+                          # depth: move each pose along its ray until the model rendered at it meets the hypotheses' 3D points in depth
+                          # (dgecn/pnp/depth_refine.py). With exact depth (test_depth=gt, RGB-D) +2.8..+6.0 points on three 576-step
                           # checkpoints, +8.9 on a profile=cpu_long one (49.8 -> 58.7 %); with the DRN's it does not help (18.75 -> 20.2 % on one; the head's regressed offset also corrects
-                          # the DRN's bias): off by default (docs/dgecn_synth_measurements.md)
+                          # the DRN's bias).
+                          # icp: align the model with the RoI's dense depth points inside its predicted mask (dgecn/pnp/icp_refine.py).
+                          # With the DRN's depth it pays where that depth is good on the objects: a depth-refit profile=cpu_long run
+                          # 44.9 -> 53.5 %, its unrefit checkpoint 40.4 -> 42.2 %, a 576-step one about +-1; with exact depth far more
+                          # (docs/dgecn_synth_measurements.md)
 depth_refine:             # test_refine=depth
   iterations: 3           # converged by 3 on synth (5 gave the same)
   cells_per_diameter: 16  # z-buffer cells across the object's projected diameter
   points: 2000            # model points rendered per object (stride subsample of models_eval)
+icp_refine:               # test_refine=icp; chosen on the synth val split (three checkpoints, docs/dgecn_synth_measurements.md)
+  iterations: 20          # point-to-point ICP steps at most (10: about the same)
+  points: 500             # model points each observed point looks for its nearest in (stride subsample of models_eval; 1500: the same on val)
+  max_points: 256         # the RoI's observed points (of up to out_size^2 in the mask) that take part, evenly spread (all: the same on val)
+  trim: 1.0               # the fraction of the closest pairs each step fits (1 = all; 0.7-0.9 did no better on val)
+  accept_ratio: 0.5       # keep ICP's pose only where its RMS point-to-model distance is below this x the head's pose's: without the
+                          # gate ICP drifts where the DRN's object shape is poor (val: -2.4 points on an unrefit cpu_long checkpoint, +0.6 with it)
 loss_num_points: 500
 init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)
   depth: null              # the backbone + depth net

@@ -31,6 +31,9 @@ class Correspondences:
             DGECN ``F = 6``: camera-frame 3D point (metres, 0 where depth is unknown) + RGB [0,1].
         maps: ``(N, C, h, w)`` dense form for patch-reading heads, or ``None``.
         mask: ``(N, h, w)`` validity of ``maps``, or ``None``.
+        surface: ``(N, 3, h, w)`` camera-frame points (metres) of the dense form's cells from the
+            depth map (0 where unknown), or ``None``: the visible surface ``model.test_refine=icp``
+            aligns the model with (cells outside ``mask`` are not the object's).
         site_out_res: nominal zoom-in resolution (pixels) for SITE translation decoding.
         inlier: ``(N, G, M)`` bool ground-truth inlier mask, or ``None``; only synthetic
             benchmarks know it (for ``pnp=oracle``), no real head may read it.
@@ -47,6 +50,7 @@ class Correspondences:
     feat: torch.Tensor | None = None
     maps: torch.Tensor | None = None
     mask: torch.Tensor | None = None
+    surface: torch.Tensor | None = None
     site_out_res: float = 64.0
     inlier: torch.Tensor | None = None
 
@@ -89,6 +93,12 @@ class Correspondences:
             raise ValueError(f"Correspondences.inlier must have shape {(N, G, M)}, got {tuple(self.inlier.shape)}")
         if self.maps is not None and self.maps.shape[0] != N:
             raise ValueError(f"Correspondences.maps must have N = {N} rows, got {tuple(self.maps.shape)}")
+        if self.surface is not None:
+            if self.surface.dim() != 4 or self.surface.shape[:2] != (N, 3):
+                raise ValueError(f"Correspondences.surface must be (N, 3, h, w) with N = {N}, got {tuple(self.surface.shape)}")
+            if self.mask is None or tuple(self.mask.shape) != (N, *self.surface.shape[2:]):
+                raise ValueError(f"Correspondences.surface {tuple(self.surface.shape)} needs a mask of shape (N, h, w) = "
+                                 f"{(N, *self.surface.shape[2:])}, got {None if self.mask is None else tuple(self.mask.shape)}")
 
     @staticmethod
     def stack(items: Sequence["Correspondences"]) -> "Correspondences":

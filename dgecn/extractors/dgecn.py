@@ -613,5 +613,5 @@ class DGECNExtractor(nn.Module):
         return Correspondences(
             x2d=x2d, x3d=x3d, weight=weight, valid=valid, K=batch["K"][rois["image_index"]],
             roi_center=rois["roi_center"], roi_scale=rois["roi_scale"], obj_id=rois["obj_id"], feat=feat,
-            maps=maps, mask=inside, site_out_res=float(R),
+            maps=maps, mask=inside, surface=roi["points"] if self.depth_net is not None else None, site_out_res=float(R),
         )

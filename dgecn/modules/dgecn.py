@@ -13,6 +13,7 @@ from ..extractors.base import Correspondences
 from ..objects import ObjectModel, ObjectTable
 from ..pnp.base import PnPHead, PoseEstimate
 from ..pnp.depth_refine import refine_depth_along_ray
+from ..pnp.icp_refine import refine_icp
 from .base import PoseModule, build_part, check_head_reads_extractor, pose_targets
 
 __all__ = ["DGECN", "match_instances"]
@@ -76,11 +77,16 @@ class DGECN(PoseModule):
             correspondences that have started to make sense).
         test_instances: ``pred``, ``gt`` or ``file``.
         test_depth: ``pred`` (the DRN's depth) or ``gt`` (validation and test read the GT depth).
-        test_refine: ``none`` or ``depth``: validation and test move each pose along its viewing
+        test_refine: ``none``, ``depth`` or ``icp``: validation and test move each pose along its viewing
             ray until the model rendered at it meets the hypotheses' 3D points in depth
-            (``dgecn.pnp.depth_refine``; for exact depth, ``test_depth=gt`` or an RGB-D sensor's).
+            (``depth``: ``dgecn.pnp.depth_refine``; for exact depth, ``test_depth=gt`` or an RGB-D sensor's),
+            or align the model with the RoI's dense depth points inside its predicted mask by ICP
+            (``icp``: ``dgecn.pnp.icp_refine``; ours, not the paper's).
         depth_refine: ``{iterations, cells_per_diameter, points}`` of ``test_refine=depth`` (points:
             the model points rendered, at most this many per object).
+        icp_refine: ``{iterations, points, max_points, trim, accept_ratio}`` of ``test_refine=icp``
+            (points: the model points paired with, at most this many per object; max_points: the
+            RoI's observed points that take part, at most this many).
         pose_grad_x2d: L_p's gradient reaches the sparse hypotheses' 2D positions, so the keypoint
             head learns from L_p as from L_k (the paper's end to end). ``False`` detaches them:
             L_p trains the head and, through the hypotheses' features (their confidences),
@@ -100,6 +106,7 @@ class DGECN(PoseModule):
         test_depth: str = "pred",
         test_refine: str = "none",
         depth_refine: Mapping[str, int] | None = None,
+        icp_refine: Mapping[str, float] | None = None,
         **base,
     ) -> None:
         super().__init__(objects, **base)
@@ -123,29 +130,41 @@ class DGECN(PoseModule):
         if test_depth not in ("pred", "gt"):
             raise ValueError(f"model.test_depth must be pred or gt, got {test_depth!r}")
         self.test_instances, self.test_depth, self.pose_from_step = test_instances, test_depth, int(pose_from_step)
-        self._init_test_refine(test_refine, depth_refine)
+        self._init_test_refine(test_refine, {"depth_refine": depth_refine, "icp_refine": icp_refine})
         self.pose_grad_x2d = bool(pose_grad_x2d)
         self.freeze(self.freeze_names)
 
-    def _init_test_refine(self, test_refine: str, depth_refine: Mapping[str, int] | None) -> None:
-        if test_refine not in ("none", "depth"):
-            raise ValueError(f"model.test_refine must be none or depth, got {test_refine!r}")
+    #: model.test_refine -> (the config block of its options, their names)
+    REFINE_OPTIONS = {"depth": ("depth_refine", ("iterations", "cells_per_diameter", "points")),
+                      "icp": ("icp_refine", ("iterations", "points", "max_points", "trim", "accept_ratio"))}
+
+    def _init_test_refine(self, test_refine: str, options: Mapping[str, Mapping[str, float] | None]) -> None:
+        if test_refine not in ("none", *self.REFINE_OPTIONS):
+            raise ValueError(f"model.test_refine must be none, depth or icp, got {test_refine!r}")
         self.test_refine = test_refine
         if test_refine == "none":
             return
         if not getattr(self.extractor, "gives_depth_points", False):
-            raise ValueError(f"model.test_refine=depth compares the model with the hypotheses' 3D points, and {type(self.extractor).__name__} "
-                             "gives none (it runs no depth net: extractor.use_depth=false without extractor.depth_net=true, or an extractor "
-                             "without depth); use model.test_refine=none")
-        opts = dict(depth_refine or {})
-        unknown = sorted(set(opts) - {"iterations", "cells_per_diameter", "points"})
-        if unknown or len(opts) != 3:
-            raise ValueError(f"model.depth_refine needs exactly iterations, cells_per_diameter and points; got {sorted(opts)}")
-        self.depth_refine = {k: int(v) for k, v in opts.items()}
-        if self.depth_refine["iterations"] < 1 or self.depth_refine["cells_per_diameter"] < 2 or self.depth_refine["points"] < 1:
-            raise ValueError(f"model.depth_refine: iterations >= 1, cells_per_diameter >= 2 and points >= 1 expected, got {self.depth_refine}")
+            raise ValueError(f"model.test_refine={test_refine} compares the model with the 3D points the extractor reads from its depth map, and "
+                             f"{type(self.extractor).__name__} gives none (it runs no depth net: extractor.use_depth=false without "
+                             "extractor.depth_net=true, or an extractor without depth); use model.test_refine=none")
+        block, names = self.REFINE_OPTIONS[test_refine]
+        opts = dict(options.get(block) or {})
+        if set(opts) != set(names):
+            raise ValueError(f"model.{block} needs exactly {', '.join(names)}; got {sorted(opts)}")
+        if test_refine == "depth":
+            self.depth_refine = {k: int(v) for k, v in opts.items()}
+            if self.depth_refine["iterations"] < 1 or self.depth_refine["cells_per_diameter"] < 2 or self.depth_refine["points"] < 1:
+                raise ValueError(f"model.depth_refine: iterations >= 1, cells_per_diameter >= 2 and points >= 1 expected, got {self.depth_refine}")
+        else:
+            self.icp_refine = {"iterations": int(opts["iterations"]), "points": int(opts["points"]), "max_points": int(opts["max_points"]),
+                               "trim": float(opts["trim"]), "accept_ratio": float(opts["accept_ratio"])}
+            icp = self.icp_refine
+            if min(icp["iterations"], icp["points"], icp["max_points"]) < 1 or not 0.0 < icp["trim"] <= 1.0 or not icp["accept_ratio"] > 0.0:
+                raise ValueError(f"model.icp_refine: iterations, points and max_points >= 1, trim in (0, 1] and accept_ratio > 0 expected, got {icp}")
+            opts = icp
         # not in the state dict: a checkpoint loads whatever test_refine it was trained with
-        self.register_buffer("refine_points", ObjectTable(self.objects, self.depth_refine["points"]).points, persistent=False)
+        self.register_buffer("refine_points", ObjectTable(self.objects, int(opts["points"])).points, persistent=False)
 
     def refine_on_depth(self, est: PoseEstimate, corr: Correspondences) -> PoseEstimate:
         """``est`` with its translations moved along their rays to meet ``corr``'s hypotheses' 3D
@@ -156,6 +175,20 @@ class DGECN(PoseModule):
                                       corr.feat[..., :3].reshape(N, -1, 3), corr.valid.reshape(N, -1),
                                       self.depth_refine["iterations"], self.depth_refine["cells_per_diameter"])
         return PoseEstimate(est.R, t.to(est.t.dtype), est.valid, est.score)
+
+    def refine_on_surface(self, est: PoseEstimate, corr: Correspondences) -> PoseEstimate:
+        """``est`` refined by ICP against ``corr.surface``, the dense camera-frame points of each
+        RoI inside its predicted ``mask`` (``model.test_refine=icp``); an instance whose refined
+        pose does not fit that surface clearly better (``accept_ratio``) keeps its own."""
+        if corr.surface is None:
+            raise ValueError(f"model.test_refine=icp aligns the model with the RoI's dense depth points (Correspondences.surface), "
+                             f"and {type(self.extractor).__name__} gave none; use model.test_refine=none")
+        rows = self.table.index(corr.obj_id)
+        N = corr.num_instances
+        icp = self.icp_refine
+        R, t, _ = refine_icp(est.R, est.t, self.refine_points[rows], corr.surface.flatten(2).transpose(1, 2),
+                             corr.mask.reshape(N, -1), icp["iterations"], icp["trim"], icp["accept_ratio"], icp["max_points"])
+        return PoseEstimate(R, t, est.valid, est.score)
 
     @property
     def trains(self) -> bool:
@@ -253,6 +286,8 @@ class DGECN(PoseModule):
         est = PoseEstimate(est.R, est.t, est.valid, rois["score"])
         if self.test_refine == "depth":
             est = self.refine_on_depth(est, corr)
+        elif self.test_refine == "icp":
+            est = self.refine_on_surface(est, corr)
         return est, rois
 
     def estimate(self, batch: dict, image_out: dict | None = None) -> PoseEstimate:

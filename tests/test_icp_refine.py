@@ -1,0 +1,193 @@
+"""``model.test_refine=icp``: the pose aligned by ICP with the RoI's dense depth points
+(``dgecn.pnp.icp_refine``), and ``Correspondences.surface``, the points it reads."""
+
+import math
+
+import pytest
+import torch
+
+from dgecn.extractors import Correspondences, DGECNExtractor
+from dgecn.geometry import axis_angle_to_matrix
+from dgecn.metrics.functional import add, adi, rotation_error
+from dgecn.modules import DGECN, pose_targets
+from dgecn.objects import ObjectTable
+from dgecn.pnp import DGPnP, RansacEPnP
+from dgecn.pnp.icp_refine import nearest_model_points, refine_icp, rigid_fit, subsample_valid
+
+from .test_depth_refine import K1, box_surface, pixels_of, ray_box_front
+from .test_dgecn import SMALL
+
+ICP = {"iterations": 20, "points": 500, "max_points": 256, "trim": 1.0, "accept_ratio": 0.5}
+
+
+def test_rigid_fit_recovers_a_motion_and_ignores_zero_weights():
+    g = torch.Generator().manual_seed(0)
+    src = torch.rand(2, 50, 3, generator=g) - 0.5
+    R = axis_angle_to_matrix(torch.tensor([[0.3, -0.8, 0.5], [2.5, 0.1, -0.4]]))
+    t = torch.tensor([[0.1, -0.2, 0.7], [0.0, 0.05, 1.2]])
+    dst = src @ R.transpose(1, 2) + t[:, None]
+    w = torch.ones(2, 50)
+    dst[:, :10] += 5.0  # outliers with no weight
+    w[:, :10] = 0.0
+    R_fit, t_fit = rigid_fit(src, dst, w)
+    assert torch.allclose(R_fit, R, atol=1e-4) and torch.allclose(t_fit, t, atol=1e-4)
+    assert torch.allclose(torch.linalg.det(R_fit), torch.ones(2))
+    # a reflection fits mirrored points best; the fit stays a rotation
+    R_m, _ = rigid_fit(src, src * torch.tensor([1.0, 1.0, -1.0]), torch.ones(2, 50))
+    assert torch.allclose(torch.linalg.det(R_m), torch.ones(2), atol=1e-5)
+    R0, t0 = rigid_fit(src, dst, torch.zeros(2, 50))
+    assert torch.equal(R0, torch.eye(3).expand(2, 3, 3)) and torch.equal(t0, torch.zeros(2, 3))
+
+
+def test_nearest_model_points_is_the_exhaustive_nearest_in_any_chunking():
+    g = torch.Generator().manual_seed(1)
+    q, p = torch.rand(3, 37, 3, generator=g), torch.rand(3, 53, 3, generator=g)
+    d_full = (q[:, :, None] - p[:, None]).norm(dim=-1)
+    d, i = nearest_model_points(q, p, chunk=5)
+    assert torch.allclose(d, d_full.min(-1).values, atol=1e-6) and torch.equal(i, d_full.argmin(-1))
+
+
+def test_subsample_valid_spreads_over_the_valid_points_only():
+    pts = torch.arange(30, dtype=torch.float32).view(1, 10, 3).repeat(2, 1, 1)
+    valid = torch.tensor([[True] * 10, [False, True, False, True, True, False, True, True, True, False]])
+    sub, keep = subsample_valid(pts, valid, 3)
+    assert sub.shape == (2, 3, 3) and keep.all()
+    assert sub[0, :, 0].tolist() == [0.0, 12.0, 24.0]  # every 4th of 10 (ceil(10 / 3))
+    assert sub[1, :, 0].tolist() == [3.0, 12.0, 21.0]  # every 2nd of the 6 valid: rows 1, 4, 7
+    sub, keep = subsample_valid(pts, valid, 20)  # fewer than max_points: all the valid ones, padding marked
+    assert sub.shape == (2, 10, 3) and keep.sum(1).tolist() == [10, 6] and torch.equal(sub[1][keep[1]], pts[1][valid[1]])
+
+
+def box_view(R: torch.Tensor, t: torch.Tensor, size=(0.2, 0.1, 0.05)) -> torch.Tensor:
+    """The camera-frame front surface of a box at ``(R, t)`` on a 2-pixel grid (ray casting)."""
+    c = (K1 @ t) / t[2]
+    obs = ray_box_front(R, t, size, pixels_of(c[:2], 90.0, 2.0))
+    return obs[~obs.isnan().any(1)]
+
+
+def test_icp_brings_a_turned_and_shifted_box_back_to_the_surface_it_sees():
+    """A box (20 x 10 x 5 cm) seen from the front; the pose starts 15 deg and 2 cm off: ICP on
+    its visible surface gets within 1 deg and 2 mm. Far-off points marked invalid are ignored."""
+    size = (0.2, 0.1, 0.05)
+    R_gt = axis_angle_to_matrix(torch.tensor([0.5, 0.4, 0.2]))
+    t_gt = torch.tensor([0.03, -0.02, 0.7])
+    obs = box_view(R_gt, t_gt, size)
+    bad = torch.tensor([[0.0, 0.0, 0.2]] * 5)
+    obs_all = torch.cat((obs, bad))[None]
+    valid = (torch.arange(obs_all.shape[1]) < obs.shape[0])[None]
+    R0 = axis_angle_to_matrix(torch.tensor([0.0, math.radians(15), 0.0])) @ R_gt
+    t0 = t_gt + torch.tensor([0.015, 0.0, 0.013])
+    pts = box_surface(size, 3000)[None]
+    R, t, ok = refine_icp(R0[None], t0[None], pts, obs_all, valid, iterations=30)
+    assert ok.all()
+    assert math.degrees(float(rotation_error(R0[None], R_gt[None]))) > 14
+    assert math.degrees(float(rotation_error(R, R_gt[None]))) < 1.0 and (t[0] - t_gt).norm() < 2e-3
+    # trimming the farthest 20 % of the pairs converges as well
+    R, t, ok = refine_icp(R0[None], t0[None], pts, obs_all, valid, iterations=30, trim=0.8)
+    assert ok.all() and math.degrees(float(rotation_error(R, R_gt[None]))) < 1.5 and (t[0] - t_gt).norm() < 3e-3
+
+
+def test_icp_keeps_the_pose_without_enough_points_or_a_clearly_better_fit_and_names_bad_options():
+    size = (0.2, 0.1, 0.05)
+    R_gt, t_gt = axis_angle_to_matrix(torch.tensor([0.5, 0.4, 0.2])), torch.tensor([0.0, 0.0, 0.7])
+    obs = box_view(R_gt, t_gt, size)[None]
+    pts = box_surface(size, 3000)[None]
+    R0 = axis_angle_to_matrix(torch.tensor([0.0, math.radians(10), 0.0])) @ R_gt
+    t0 = (t_gt + 0.01)[None]
+    few = torch.zeros(1, obs.shape[1], dtype=torch.bool)
+    few[0, :19] = True  # 19 < min_points
+    R, t, ok = refine_icp(R0[None], t0, pts, obs, few, iterations=5)
+    assert not ok.any() and torch.equal(R, R0[None]) and torch.equal(t, t0)
+    # the fit improves, but not to below a millionth of the start's RMS distance: kept
+    R, t, ok = refine_icp(R0[None], t0, pts, obs, torch.ones(1, obs.shape[1], dtype=torch.bool), iterations=5, accept_ratio=1e-6)
+    assert not ok.any() and torch.equal(R, R0[None])
+    for kw, name in (({"iterations": 0}, "iterations"), ({"iterations": 3, "trim": 0.0}, "trim"), ({"iterations": 3, "accept_ratio": 0.0}, "accept_ratio"),
+                     ({"iterations": 3, "max_points": 0}, "max_points")):
+        with pytest.raises(ValueError, match=f"model.icp_refine.{name}"):
+            refine_icp(R0[None], t0, pts, obs, few, **kw)
+
+
+def test_on_the_synth_views_gt_depth_brings_turned_poses_back(dm, batch):
+    """The real models and each instance's visible pixels of the rendered GT depth: GT poses
+    turned 8 deg and moved 1 cm come back to a median ADD(-S) error of under 2.5 mm (from over
+    6 mm), each closer; one seen on fewer than ``min_points`` pixels keeps its pose."""
+    targets = pose_targets(batch)
+    table = ObjectTable(dm.objects, 2000)
+    rows = table.index(targets.obj_id)
+    obs, valid = [], []
+    for n in range(targets.obj_id.shape[0]):
+        b = int(batch["inst_image"][n])
+        depth = batch["depth"][b, 0]
+        m = (batch["seg"][b] == targets.obj_id[n]) & (depth > 0)
+        v, u = torch.nonzero(m, as_tuple=True)
+        pix = torch.stack((u.float() + 0.5, v.float() + 0.5, torch.ones_like(u, dtype=torch.float32)), 1)
+        p = pix @ torch.linalg.inv(targets.K[n]).T * depth[v, u][:, None]
+        p = p[torch.linspace(0, p.shape[0] - 1, min(400, p.shape[0])).long()]
+        obs.append(torch.cat((p, torch.zeros(400 - p.shape[0], 3))))
+        valid.append(torch.arange(400) < p.shape[0])
+    obs, valid = torch.stack(obs), torch.stack(valid)
+    seen, hidden = valid.sum(1) >= 100, valid.sum(1) < 20
+    assert seen.sum() >= 4 and hidden.any()
+    g = torch.Generator().manual_seed(0)
+    axis = torch.nn.functional.normalize(torch.randn(targets.obj_id.shape[0], 3, generator=g), dim=1)
+    R0 = axis_angle_to_matrix(axis * math.radians(8)) @ targets.R
+    t0 = targets.t + 0.01 * torch.nn.functional.normalize(torch.randn(targets.obj_id.shape[0], 3, generator=g), dim=1)
+    R, t, ok = refine_icp(R0, t0, table.points[rows], obs, valid, 30, max_points=256)
+    assert ok[seen].all() and not ok[hidden].any() and torch.equal(R[hidden], R0[hidden])
+
+    def add_s(Rp: torch.Tensor, tp: torch.Tensor) -> torch.Tensor:
+        errs = []
+        for n in range(targets.obj_id.shape[0]):
+            obj = dm.objects[int(targets.obj_id[n])]
+            f = adi if obj.symmetric else add
+            errs.append(f(Rp[n : n + 1], tp[n : n + 1], targets.R[n : n + 1], targets.t[n : n + 1], obj.points.float())[0])
+        return torch.stack(errs)
+
+    before, after = add_s(R0, t0)[seen], add_s(R, t)[seen]
+    assert before.median() > 6e-3 and after.median() < 2.5e-3 and (after < before).all()
+
+
+def test_the_module_refines_with_icp_and_names_a_wrong_option(dm, batch):
+    """``model.test_refine=icp`` changes some poses of the GT instances with the GT depth, keeps
+    every instance's validity, loads the other setting's state dict; a bad value, an extractor
+    without depth and a missing option are named."""
+    kw = dict(test_instances="gt", test_depth="gt", icp_refine=ICP)
+
+    def head():
+        torch.manual_seed(0)
+        return DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,), translation="depth")
+
+    every_cell = {**SMALL, "mask_threshold": 0.0}
+    plain = DGECN(lambda objects: DGECNExtractor(objects, **every_cell), head(), dm.objects, **kw).eval()
+    refined = DGECN(lambda objects: DGECNExtractor(objects, **every_cell), head(), dm.objects, test_refine="icp", **kw).eval()
+    refined.load_state_dict(plain.state_dict())
+    plain.load_state_dict(refined.state_dict())
+    with torch.no_grad():
+        a, b = plain.estimate(batch), refined.estimate(batch)
+    assert torch.equal(a.valid, b.valid) and a.valid.any()
+    moved = (a.t - b.t).norm(dim=1) > 1e-4
+    assert moved.any()
+    # an untrained head is far off; where ICP's pose is kept it fits the RoI's surface better
+    assert torch.isfinite(b.R).all() and torch.allclose(torch.linalg.det(b.R[b.valid]), torch.ones(int(b.valid.sum())), atol=1e-4)
+    with pytest.raises(ValueError, match="model.test_refine must be none, depth or icp, got 'rgbd'"):
+        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="rgbd")
+    with pytest.raises(ValueError, match="model.test_refine=icp compares the model with the 3D points"):
+        DGECN(lambda objects: DGECNExtractor(objects, **{**SMALL, "use_depth": False}), RansacEPnP(), dm.objects, test_refine="icp", icp_refine=ICP)
+    with pytest.raises(ValueError, match="model.icp_refine needs exactly iterations, points, max_points, trim, accept_ratio"):
+        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="icp", icp_refine={"iterations": 3})
+    with pytest.raises(ValueError, match=r"model.icp_refine: iterations, points and max_points >= 1, trim in \(0, 1\]"):
+        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="icp", icp_refine={**ICP, "trim": 1.5})
+
+
+def test_correspondences_surface_needs_the_dense_forms_mask():
+    N, G, M = 2, 3, 4
+    base = dict(x2d=torch.zeros(N, G, M, 2), x3d=torch.zeros(N, G, M, 3), weight=torch.ones(N, G, M), valid=torch.ones(N, G, M, dtype=torch.bool),
+                K=K1.expand(N, 3, 3), roi_center=torch.zeros(N, 2), roi_scale=torch.ones(N), obj_id=torch.ones(N, dtype=torch.long))
+    ok = Correspondences(**base, mask=torch.ones(N, 8, 8, dtype=torch.bool), surface=torch.zeros(N, 3, 8, 8))
+    assert Correspondences.stack([ok, ok]).surface.shape == (4, 3, 8, 8)
+    with pytest.raises(ValueError, match=r"Correspondences.surface must be \(N, 3, h, w\)"):
+        Correspondences(**base, mask=torch.ones(N, 8, 8, dtype=torch.bool), surface=torch.zeros(N, 2, 8, 8))
+    with pytest.raises(ValueError, match="needs a mask of shape"):
+        Correspondences(**base, surface=torch.zeros(N, 3, 8, 8))
+    with pytest.raises(ValueError, match="needs a mask of shape"):
+        Correspondences(**base, mask=torch.ones(N, 4, 4, dtype=torch.bool), surface=torch.zeros(N, 3, 8, 8))
