@@ -24,8 +24,8 @@ test_refine: none         # none | depth | icp (ours, not the paper's; off by de
                           # the DRN's bias).
                           # icp: align the model with the RoI's dense depth points inside its predicted mask (dgecn/pnp/icp_refine.py).
                           # With the DRN's depth it pays where that depth is good on the objects: a depth-refit profile=cpu_long run
-                          # 44.9 -> 53.5 %, its unrefit checkpoint 40.4 -> 42.2 %, a 576-step one about +-1; with exact depth far more
-                          # (docs/dgecn_synth_measurements.md)
+                          # 44.9 -> 49.6 % (341 test instances), its unrefit checkpoint 40.4 -> 41.6 %, a 576-step one 24.6 -> 25.0 %;
+                          # with the GT depth map (RGB-D) the refit 64.7 % (docs/dgecn_synth_measurements.md)
 depth_refine:             # test_refine=depth
   iterations: 3           # converged by 3 on synth (5 gave the same)
   cells_per_diameter: 16  # z-buffer cells across the object's projected diameter
@@ -36,7 +36,7 @@ icp_refine:               # test_refine=icp; chosen on the synth val split (thre
   max_points: 256         # the RoI's observed points (of up to out_size^2 in the mask) that take part, evenly spread (all: the same on val)
   trim: 1.0               # the fraction of the closest pairs each step fits (1 = all; 0.7-0.9 did no better on val)
   accept_ratio: 0.5       # keep ICP's pose only where its RMS point-to-model distance is below this x the head's pose's: without the
-                          # gate ICP drifts where the DRN's object shape is poor (val: -2.4 points on an unrefit cpu_long checkpoint, +0.6 with it)
+                          # gate ICP drifts where the DRN's object shape is poor (val: -1.8 points on an unrefit cpu_long checkpoint, +0.6 with it)
 loss_num_points: 500
 init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)
   depth: null              # the backbone + depth net

@@ -12,9 +12,11 @@ The pairs of ``trim`` x their number with the smallest distances take part (1 = 
 pose replaces the head's only where it explains the surface clearly better: its RMS point-to-model
 distance is below ``accept_ratio`` times the head's pose's (a pose that ICP moves without a
 clearly better fit is kept; with a DRN depth whose shape on the objects is poor, ICP otherwise
-drifts). Measured on synth (docs/dgecn_synth_measurements.md): with the DRN's depth it helps where
-that depth is good on the objects (a depth-refit ``profile=cpu_long`` run), and with exact depth
-(RGB-D input, ``model.test_depth=gt``) on every checkpoint.
+drifts). The model points' spacing sets a floor under that distance (3-5 mm with 500 points on
+the synth objects), so a pose already within a few millimetres is kept by the gate too. Measured
+on synth (docs/dgecn_synth_measurements.md): with the DRN's depth it helps where that depth is
+good on the objects (a depth-refit ``profile=cpu_long`` run), and more with exact depth (RGB-D
+input, ``model.test_depth=gt``).
 """
 
 from __future__ import annotations
