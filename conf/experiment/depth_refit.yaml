@@ -8,6 +8,9 @@
 # data=synth extractor=dgecn model=dgecn; the run's own options must match the trained run's
 # (here profile=cpu_long, which sized it; data=lmo data.root=... for an LM-O run):
 #   python train.py experiment=depth_refit profile=cpu_long refit_from=outputs/RUN/checkpoints/last.ckpt
+# Add model.test_refine=icp (each pose aligned by ICP with the refit DRN's points in its mask) for the best
+# measured figure from images: a 70-min cpu_long run refit with trainer.max_epochs=2 extractor.depth.object_weight=10,
+# 44.9 -> 49.6 / 53.5 % in two refits (docs/dgecn_synth_measurements.md).
 task_name: depth_refit
 refit_from: ???           # the trained DGECN run's checkpoint (its extractor and head)
 extractor:

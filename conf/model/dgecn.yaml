@@ -23,8 +23,8 @@ test_refine: none         # none | depth | icp (ours, not the paper's; off by de
                           # checkpoints, +8.9 on a profile=cpu_long one (49.8 -> 58.7 %); with the DRN's it does not help (18.75 -> 20.2 % on one; the head's regressed offset also corrects
                           # the DRN's bias).
                           # icp: align the model with the RoI's dense depth points inside its predicted mask (dgecn/pnp/icp_refine.py).
-                          # With the DRN's depth it pays where that depth is good on the objects: a depth-refit profile=cpu_long run
-                          # 44.9 -> 49.6 % (341 test instances), its unrefit checkpoint 40.4 -> 41.6 %, a 576-step one 24.6 -> 25.0 %;
+                          # With the DRN's depth it pays where that depth is good on the objects: two depth refits of a profile=cpu_long run
+                          # 44.9 -> 49.6 / 53.5 % (341 test instances), its unrefit checkpoint 40.4 -> 41.6 %, a 576-step one 24.6 -> 25.0 %;
                           # with the GT depth map (RGB-D) the refit 64.7 % (docs/dgecn_synth_measurements.md)
 depth_refine:             # test_refine=depth
   iterations: 3           # converged by 3 on synth (5 gave the same)
