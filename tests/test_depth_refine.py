@@ -133,13 +133,9 @@ def test_too_few_observed_points_keep_the_pose_and_invalid_ones_are_ignored():
         refine_depth_along_ray(R, t_gt[None], pts, torch.tensor([0.1]), K1[None], five, valid, 0, 16)
 
 
-def test_on_the_synth_views_gt_depth_brings_a_shifted_pose_back(dm, batch):
-    """The real models and the rendered GT depth of each instance's visible pixels: a GT pose
-    moved 5 % along its ray comes back to within 1.5 mm of the GT depth (median over the
-    instances seen on 50 pixels or more; each within 3 mm); one seen on fewer than 5 stays."""
-    targets = pose_targets(batch)
-    table = ObjectTable(dm.objects, 2000)
-    rows = table.index(targets.obj_id)
+def visible_gt_points(batch: dict, targets, size: int = 400) -> tuple[torch.Tensor, torch.Tensor]:
+    """Each GT instance's camera-frame points ``(N, size, 3)`` from the batch's GT depth on its
+    visible pixels (at most ``size``, evenly spread; zero padding) and their validity ``(N, size)``."""
     obs, valid = [], []
     for n in range(targets.obj_id.shape[0]):
         b = int(batch["inst_image"][n])
@@ -148,10 +144,20 @@ def test_on_the_synth_views_gt_depth_brings_a_shifted_pose_back(dm, batch):
         v, u = torch.nonzero(m, as_tuple=True)
         pix = torch.stack((u.float() + 0.5, v.float() + 0.5, torch.ones_like(u, dtype=torch.float32)), 1)
         p = pix @ torch.linalg.inv(targets.K[n]).T * depth[v, u][:, None]
-        p = p[torch.linspace(0, p.shape[0] - 1, min(400, p.shape[0])).long()]
-        obs.append(torch.cat((p, torch.zeros(400 - p.shape[0], 3))))
-        valid.append(torch.arange(400) < p.shape[0])
-    obs, valid = torch.stack(obs), torch.stack(valid)
+        p = p[torch.linspace(0, p.shape[0] - 1, min(size, p.shape[0])).long()]
+        obs.append(torch.cat((p, torch.zeros(size - p.shape[0], 3))))
+        valid.append(torch.arange(size) < p.shape[0])
+    return torch.stack(obs), torch.stack(valid)
+
+
+def test_on_the_synth_views_gt_depth_brings_a_shifted_pose_back(dm, batch):
+    """The real models and the rendered GT depth of each instance's visible pixels: a GT pose
+    moved 5 % along its ray comes back to within 1.5 mm of the GT depth (median over the
+    instances seen on 50 pixels or more; each within 3 mm); one seen on fewer than 5 stays."""
+    targets = pose_targets(batch)
+    table = ObjectTable(dm.objects, 2000)
+    rows = table.index(targets.obj_id)
+    obs, valid = visible_gt_points(batch, targets)
     seen, hidden = valid.sum(1) >= 50, valid.sum(1) < 5
     assert seen.sum() >= 4 and hidden.any()
     t0 = targets.t * 1.05
@@ -162,12 +168,10 @@ def test_on_the_synth_views_gt_depth_brings_a_shifted_pose_back(dm, batch):
     assert not ok[hidden].any() and torch.equal(t[hidden], t0[hidden])
 
 
-def test_the_module_moves_poses_along_their_rays_and_names_a_wrong_option(dm, batch):
-    """``model.test_refine=depth`` keeps each rotation and moves each translation along its ray;
-    its model points are not in the state dict (a checkpoint of either setting loads in the other);
-    a bad value and an extractor without depth are named."""
-    torch.manual_seed(0)
-    kw = dict(test_instances="gt", test_depth="gt", depth_refine={"iterations": 3, "cells_per_diameter": 16, "points": 2000})
+def estimates_without_and_with(dm, batch: dict, test_refine: str, **kw):
+    """The estimates of one untrained DGECN (tiny DG-PnP, every RoI cell in the mask) on ``batch``
+    without refinement and with ``test_refine``; each module loads the other's state dict first
+    (the refinement's model points are not in it)."""
 
     def head():
         torch.manual_seed(0)
@@ -175,11 +179,21 @@ def test_the_module_moves_poses_along_their_rays_and_names_a_wrong_option(dm, ba
 
     every_cell = {**SMALL, "mask_threshold": 0.0}  # the untrained segmentation's masks are empty: take every RoI cell
     plain = DGECN(lambda objects: DGECNExtractor(objects, **every_cell), head(), dm.objects, **kw).eval()
-    refined = DGECN(lambda objects: DGECNExtractor(objects, **every_cell), head(), dm.objects, test_refine="depth", **kw).eval()
+    refined = DGECN(lambda objects: DGECNExtractor(objects, **every_cell), head(), dm.objects, test_refine=test_refine, **kw).eval()
     refined.load_state_dict(plain.state_dict())
     plain.load_state_dict(refined.state_dict())
     with torch.no_grad():
-        a, b = plain.estimate(batch), refined.estimate(batch)
+        return plain.estimate(batch), refined.estimate(batch)
+
+
+def test_the_module_moves_poses_along_their_rays_and_names_a_wrong_option(dm, batch):
+    """``model.test_refine=depth`` keeps each rotation and moves each translation along its ray;
+    its model points are not in the state dict (a checkpoint of either setting loads in the other);
+    a bad value and an extractor without depth are named."""
+    torch.manual_seed(0)
+    kw = dict(test_instances="gt", test_depth="gt", depth_refine={"iterations": 3, "cells_per_diameter": 16, "points": 2000})
+
+    a, b = estimates_without_and_with(dm, batch, "depth", **kw)
     assert torch.equal(a.valid, b.valid) and a.valid.any()
     v = a.valid
     assert torch.allclose(a.R[v], b.R[v])

@@ -11,10 +11,10 @@ from dgecn.geometry import axis_angle_to_matrix
 from dgecn.metrics.functional import add, adi, rotation_error
 from dgecn.modules import DGECN, pose_targets
 from dgecn.objects import ObjectTable
-from dgecn.pnp import DGPnP, RansacEPnP
+from dgecn.pnp import RansacEPnP
 from dgecn.pnp.icp_refine import nearest_model_points, refine_icp, rigid_fit, subsample_valid
 
-from .test_depth_refine import K1, box_surface, pixels_of, ray_box_front
+from .test_depth_refine import K1, box_surface, estimates_without_and_with, pixels_of, ray_box_front, visible_gt_points
 from .test_dgecn import SMALL
 
 ICP = {"iterations": 20, "points": 500, "max_points": 256, "trim": 1.0, "accept_ratio": 0.5}
@@ -114,18 +114,7 @@ def test_on_the_synth_views_gt_depth_brings_turned_poses_back(dm, batch):
     targets = pose_targets(batch)
     table = ObjectTable(dm.objects, 2000)
     rows = table.index(targets.obj_id)
-    obs, valid = [], []
-    for n in range(targets.obj_id.shape[0]):
-        b = int(batch["inst_image"][n])
-        depth = batch["depth"][b, 0]
-        m = (batch["seg"][b] == targets.obj_id[n]) & (depth > 0)
-        v, u = torch.nonzero(m, as_tuple=True)
-        pix = torch.stack((u.float() + 0.5, v.float() + 0.5, torch.ones_like(u, dtype=torch.float32)), 1)
-        p = pix @ torch.linalg.inv(targets.K[n]).T * depth[v, u][:, None]
-        p = p[torch.linspace(0, p.shape[0] - 1, min(400, p.shape[0])).long()]
-        obs.append(torch.cat((p, torch.zeros(400 - p.shape[0], 3))))
-        valid.append(torch.arange(400) < p.shape[0])
-    obs, valid = torch.stack(obs), torch.stack(valid)
+    obs, valid = visible_gt_points(batch, targets)
     seen, hidden = valid.sum(1) >= 100, valid.sum(1) < 20
     assert seen.sum() >= 4 and hidden.any()
     g = torch.Generator().manual_seed(0)
@@ -153,21 +142,10 @@ def test_the_module_refines_with_icp_and_names_a_wrong_option(dm, batch):
     without depth and a missing option are named."""
     kw = dict(test_instances="gt", test_depth="gt", icp_refine=ICP)
 
-    def head():
-        torch.manual_seed(0)
-        return DGPnP(k=4, edge_dims=(8, 8), emb_dim=16, keypoint_dim=8, fc=(16,), translation="depth")
-
-    every_cell = {**SMALL, "mask_threshold": 0.0}
-    plain = DGECN(lambda objects: DGECNExtractor(objects, **every_cell), head(), dm.objects, **kw).eval()
-    refined = DGECN(lambda objects: DGECNExtractor(objects, **every_cell), head(), dm.objects, test_refine="icp", **kw).eval()
-    refined.load_state_dict(plain.state_dict())
-    plain.load_state_dict(refined.state_dict())
-    with torch.no_grad():
-        a, b = plain.estimate(batch), refined.estimate(batch)
+    a, b = estimates_without_and_with(dm, batch, "icp", **kw)
     assert torch.equal(a.valid, b.valid) and a.valid.any()
     moved = (a.t - b.t).norm(dim=1) > 1e-4
-    assert moved.any()
-    # an untrained head is far off; where ICP's pose is kept it fits the RoI's surface better
+    assert moved.any()  # an untrained head is far off: ICP moves some of its poses, and they stay rotations
     assert torch.isfinite(b.R).all() and torch.allclose(torch.linalg.det(b.R[b.valid]), torch.ones(int(b.valid.sum())), atol=1e-4)
     with pytest.raises(ValueError, match="model.test_refine must be none, depth or icp, got 'rgbd'"):
         DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="rgbd")
