@@ -101,6 +101,8 @@ def test_icp_keeps_the_pose_without_enough_points_or_a_clearly_better_fit_and_na
     # the fit improves, but not to below a millionth of the start's RMS distance: kept
     R, t, ok = refine_icp(R0[None], t0, pts, obs, torch.ones(1, obs.shape[1], dtype=torch.bool), iterations=5, accept_ratio=1e-6)
     assert not ok.any() and torch.equal(R, R0[None])
+    R_e, t_e, ok_e = refine_icp(torch.zeros(0, 3, 3), torch.zeros(0, 3), pts[:0], obs[:0], few[:0], iterations=5)  # no instance
+    assert R_e.shape == (0, 3, 3) and t_e.shape == (0, 3) and ok_e.shape == (0,)
     for kw, name in (({"iterations": 0}, "iterations"), ({"iterations": 3, "trim": 0.0}, "trim"), ({"iterations": 3, "accept_ratio": 0.0}, "accept_ratio"),
                      ({"iterations": 3, "max_points": 0}, "max_points")):
         with pytest.raises(ValueError, match=f"model.icp_refine.{name}"):

@@ -110,10 +110,12 @@ def refine_icp(
         raise ValueError(f"model.icp_refine.trim must be in (0, 1], got {trim}")
     if not accept_ratio > 0.0:
         raise ValueError(f"model.icp_refine.accept_ratio must be > 0, got {accept_ratio}")
-    R0, t0 = R, t
-    R, t, model_points, observed = (x.float() for x in (R, t, model_points, observed))
     if max_points is not None and max_points < 1:
         raise ValueError(f"model.icp_refine.max_points must be >= 1, got {max_points}")
+    if R.shape[0] == 0:
+        return R, t, torch.zeros(0, dtype=torch.bool, device=R.device)
+    R0, t0 = R, t
+    R, t, model_points, observed = (x.float() for x in (R, t, model_points, observed))
     valid = observed_valid & (observed[..., 2] > 1e-3) & torch.isfinite(observed).all(-1)
     observed = torch.where(valid[..., None], observed, torch.zeros_like(observed))
     if max_points is not None and observed.shape[1] > max_points:
