@@ -133,9 +133,14 @@ def test_too_few_observed_points_keep_the_pose_and_invalid_ones_are_ignored():
         refine_depth_along_ray(R, t_gt[None], pts, torch.tensor([0.1]), K1[None], five, valid, 0, 16)
 
 
-def visible_gt_points(batch: dict, targets, size: int = 400) -> tuple[torch.Tensor, torch.Tensor]:
-    """Each GT instance's camera-frame points ``(N, size, 3)`` from the batch's GT depth on its
-    visible pixels (at most ``size``, evenly spread; zero padding) and their validity ``(N, size)``."""
+def visible_gt_points(dm, batch: dict, size: int = 400):
+    """``(targets, points, diameter, obs, valid)`` of the batch's GT instances: their
+    ``pose_targets``, model points ``(N, 2000, 3)`` and diameters ``(N,)`` metres, and the
+    camera-frame points ``obs (N, size, 3)`` from the GT depth on their visible pixels (at most
+    ``size``, evenly spread; zero padding) with their validity ``valid (N, size)``."""
+    targets = pose_targets(batch)
+    table = ObjectTable(dm.objects, 2000)
+    rows = table.index(targets.obj_id)
     obs, valid = [], []
     for n in range(targets.obj_id.shape[0]):
         b = int(batch["inst_image"][n])
@@ -147,21 +152,18 @@ def visible_gt_points(batch: dict, targets, size: int = 400) -> tuple[torch.Tens
         p = p[torch.linspace(0, p.shape[0] - 1, min(size, p.shape[0])).long()]
         obs.append(torch.cat((p, torch.zeros(size - p.shape[0], 3))))
         valid.append(torch.arange(size) < p.shape[0])
-    return torch.stack(obs), torch.stack(valid)
+    return targets, table.points[rows], table.diameter[rows], torch.stack(obs), torch.stack(valid)
 
 
 def test_on_the_synth_views_gt_depth_brings_a_shifted_pose_back(dm, batch):
     """The real models and the rendered GT depth of each instance's visible pixels: a GT pose
     moved 5 % along its ray comes back to within 1.5 mm of the GT depth (median over the
     instances seen on 50 pixels or more; each within 3 mm); one seen on fewer than 5 stays."""
-    targets = pose_targets(batch)
-    table = ObjectTable(dm.objects, 2000)
-    rows = table.index(targets.obj_id)
-    obs, valid = visible_gt_points(batch, targets)
+    targets, points, diameter, obs, valid = visible_gt_points(dm, batch)
     seen, hidden = valid.sum(1) >= 50, valid.sum(1) < 5
     assert seen.sum() >= 4 and hidden.any()
     t0 = targets.t * 1.05
-    t, ok = refine_depth_along_ray(targets.R, t0, table.points[rows], table.diameter[rows], targets.K, obs, valid, 3, 16)
+    t, ok = refine_depth_along_ray(targets.R, t0, points, diameter, targets.K, obs, valid, 3, 16)
     err0, err = (t0 - targets.t)[:, 2].abs(), (t - targets.t)[:, 2].abs()
     assert ok[seen].all() and (err0 > 0.02).all()
     assert err[seen].median() < 1.5e-3 and (err[seen] < 3e-3).all()

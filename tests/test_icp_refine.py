@@ -9,8 +9,7 @@ import torch
 from dgecn.extractors import Correspondences, DGECNExtractor
 from dgecn.geometry import axis_angle_to_matrix
 from dgecn.metrics.functional import add, adi, rotation_error
-from dgecn.modules import DGECN, pose_targets
-from dgecn.objects import ObjectTable
+from dgecn.modules import DGECN
 from dgecn.pnp import RansacEPnP
 from dgecn.pnp.icp_refine import nearest_model_points, refine_icp, rigid_fit, subsample_valid
 
@@ -113,17 +112,14 @@ def test_on_the_synth_views_gt_depth_brings_turned_poses_back(dm, batch):
     """The real models and each instance's visible pixels of the rendered GT depth: GT poses
     turned 8 deg and moved 1 cm come back to a median ADD(-S) error of under 2.5 mm (from over
     6 mm), each closer; one seen on fewer than ``min_points`` pixels keeps its pose."""
-    targets = pose_targets(batch)
-    table = ObjectTable(dm.objects, 2000)
-    rows = table.index(targets.obj_id)
-    obs, valid = visible_gt_points(batch, targets)
+    targets, points, _, obs, valid = visible_gt_points(dm, batch)
     seen, hidden = valid.sum(1) >= 100, valid.sum(1) < 20
     assert seen.sum() >= 4 and hidden.any()
     g = torch.Generator().manual_seed(0)
     axis = torch.nn.functional.normalize(torch.randn(targets.obj_id.shape[0], 3, generator=g), dim=1)
     R0 = axis_angle_to_matrix(axis * math.radians(8)) @ targets.R
     t0 = targets.t + 0.01 * torch.nn.functional.normalize(torch.randn(targets.obj_id.shape[0], 3, generator=g), dim=1)
-    R, t, ok = refine_icp(R0, t0, table.points[rows], obs, valid, 30, max_points=256)
+    R, t, ok = refine_icp(R0, t0, points, obs, valid, 30, max_points=256)
     assert ok[seen].all() and not ok[hidden].any() and torch.equal(R[hidden], R0[hidden])
 
     def add_s(Rp: torch.Tensor, tp: torch.Tensor) -> torch.Tensor:
