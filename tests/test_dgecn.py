@@ -739,7 +739,8 @@ def test_test_depth_gt_puts_the_gt_depth_where_known_and_names_what_is_missing(d
 
 def test_experiment_depth_refit_trains_the_depth_decoders_alone(dm):
     """``experiment=depth_refit`` freezes every part but ``extractor.depth_net`` (the backbone
-    too), trains L_d on the GT depth, and needs the trained run's checkpoint for both parts."""
+    too), trains L_d on the GT depth with the objects weighed up, and needs the trained run's
+    checkpoint for both parts."""
     from hydra import compose, initialize_config_dir
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
@@ -752,6 +753,8 @@ def test_experiment_depth_refit_trains_the_depth_decoders_alone(dm):
     with pytest.raises(InterpolationToMissingValueError, match="Missing mandatory value: refit_from"):
         OmegaConf.to_container(unset.model.init_from, resolve=True, throw_on_missing=True)
     assert cfg.model.init_from.extractor == cfg.model.init_from.head == "run.ckpt" and cfg.extractor.depth.loss == "supervised"
+    # the refits that ICP was measured on: two epochs, the objects' pixels weighed above the background's
+    assert cfg.trainer.max_epochs == 2 and cfg.extractor.depth.object_weight > 1
     assert cfg.model.lambdas.depth > 0 and cfg.model.lambdas.seg == cfg.model.lambdas.kp == cfg.model.lambdas.pose == 0
     model = instantiate(cfg.model, _partial_=True)(objects=dm.objects)
     trainable = {n for n, p in model.named_parameters() if p.requires_grad}

@@ -32,7 +32,7 @@ depth:
   max_depth: ${oc.select:data.depth_range.1,3.0}
   tau: 0.1                # DRN: |D_A - D_B| > tau x mean -> uncertain
   drn: remove             # remove (paper) | mean | off
-  loss: photometric       # photometric (self-supervised, neighbour views; the paper) | supervised (GT depth) | both (profile=cpu_long: 39.3 % against 40.3 %, the log)
+  loss: photometric       # photometric (self-supervised, neighbour views; the paper) | supervised (GT depth) | both (profile=cpu_long: 39.3 % against 40.3 %, 40.7 % at object_weight 10; the log)
   smoothness: 1.0e-3      # edge-aware smoothness weight (Monodepth2)
   photometric_scale: 0.5  # the photometric loss at half the image size (its cost /4; 1 = full size)
   object_weight: 1.0      # supervised/both: the objects' pixels (visible masks) weigh this x the background's in the GT-depth term

@@ -6,7 +6,9 @@
 # 640 steps, ~42 min: data.synth.scenes=128 trainer.max_epochs=5) and 18.4 % for python train.py.
 # A second run of this profile scored 32.9 % (2026-12-21); its weights with the GT depth map and model.test_refine=depth 58.7 %.
 # A third (2026-12-21, 70 min on that day's host) 40.4 %; its depth decoders refit for two epochs (experiment=depth_refit
-# trainer.max_epochs=2 extractor.depth.object_weight=10) 44.9 %, and with model.test_refine=icp 49.6 % (a second refit: 53.5 %).
+# trainer.max_epochs=2 extractor.depth.object_weight=10, now its defaults) 44.9 %, and with model.test_refine=icp 49.6 %
+# (a second refit: 53.5 %, a third 48.0 %). That depth term from the start instead (extractor.depth.loss=both
+# extractor.depth.object_weight=10; 2026-12-22): 40.7 %, 40.5 % with ICP.
 # Distinct views beat repeats at equal steps (64 x 10 against 128 x 5: 11.7 against 19.6 %), but not past 384 scenes:
 # 768 scenes for the same 1152 steps (data.synth.scenes=768 trainer.max_epochs=2 +trainer.max_steps=1152; 60.5 min
 # on 2026-12-21's host) scored 35.9 / 40.0 % (the checkpoint val picked / the last).
