@@ -11,12 +11,12 @@ from dgecn.geometry import axis_angle_to_matrix
 from dgecn.metrics.functional import add, adi, rotation_error
 from dgecn.modules import DGECN
 from dgecn.pnp import RansacEPnP
-from dgecn.pnp.icp_refine import nearest_model_points, refine_icp, rigid_fit, subsample_valid
+from dgecn.pnp.icp_refine import nearest_model_points, refine_icp, rigid_fit, start_rotations, subsample_valid
 
 from .test_depth_refine import K1, box_surface, estimates_without_and_with, pixels_of, ray_box_front, visible_gt_points
 from .test_dgecn import SMALL
 
-ICP = {"iterations": 20, "points": 500, "max_points": 256, "trim": 1.0, "accept_ratio": 0.5}
+ICP = {"iterations": 20, "points": 500, "max_points": 256, "trim": 1.0, "accept_ratio": 0.5, "starts": 1, "start_angle": 0.5}
 
 
 def test_rigid_fit_recovers_a_motion_and_ignores_zero_weights():
@@ -103,9 +103,56 @@ def test_icp_keeps_the_pose_without_enough_points_or_a_clearly_better_fit_and_na
     R_e, t_e, ok_e = refine_icp(torch.zeros(0, 3, 3), torch.zeros(0, 3), pts[:0], obs[:0], few[:0], iterations=5)  # no instance
     assert R_e.shape == (0, 3, 3) and t_e.shape == (0, 3) and ok_e.shape == (0,)
     for kw, name in (({"iterations": 0}, "iterations"), ({"iterations": 3, "trim": 0.0}, "trim"), ({"iterations": 3, "accept_ratio": 0.0}, "accept_ratio"),
-                     ({"iterations": 3, "max_points": 0}, "max_points")):
+                     ({"iterations": 3, "max_points": 0}, "max_points"), ({"iterations": 3, "starts": 0}, "starts")):
         with pytest.raises(ValueError, match=f"model.icp_refine.{name}"):
             refine_icp(R0[None], t0, pts, obs, few, **kw)
+
+
+def test_start_rotations_are_the_identity_then_turns_by_the_angle_about_spread_axes():
+    D = start_rotations(13, 0.5, torch.float64)
+    assert D.shape == (13, 3, 3) and torch.equal(D[0], torch.eye(3, dtype=torch.float64))
+    assert torch.allclose(D.transpose(1, 2) @ D, torch.eye(3, dtype=torch.float64).expand(13, 3, 3), atol=1e-12)
+    assert torch.allclose(torch.linalg.det(D), torch.ones(13, dtype=torch.float64))
+    angle = rotation_error(D, torch.eye(3, dtype=torch.float64).expand(13, 3, 3))
+    assert torch.allclose(angle[1:], torch.full((12,), 0.5, dtype=torch.float64), atol=1e-9) and angle[0] == 0
+    # the axes (the rotations' fixed directions) are spread: no two within 30 deg of each other
+    axes = torch.stack((D[1:, 2, 1] - D[1:, 1, 2], D[1:, 0, 2] - D[1:, 2, 0], D[1:, 1, 0] - D[1:, 0, 1]), 1)
+    axes = torch.nn.functional.normalize(axes, dim=1)
+    cos = (axes @ axes.T).fill_diagonal_(-1.0)
+    assert cos.max() < math.cos(math.radians(30))
+    assert torch.equal(start_rotations(1, 0.5), torch.eye(3)[None])
+    with pytest.raises(ValueError, match="model.icp_refine.starts must be >= 1, got 0"):
+        start_rotations(0, 0.5)
+
+
+def test_icp_from_several_starts_escapes_the_local_minimum_one_start_falls_in(dm, batch):
+    """The synth models and their GT depth, each GT pose turned 40 deg: ICP from the pose alone
+    leaves one of the asymmetric instances seen well (a drill) over 15 deg off; from 13 starts (the
+    pose and 12 turns of 0.5 rad) every one is within 6 deg, each instance fitting its surface about
+    as well as from the one start or better. ``starts=1`` is the one-start ICP, bit for bit."""
+    targets, points, _, obs, valid = visible_gt_points(dm, batch)
+    seen = valid.sum(1) >= 100
+    assert seen.sum() >= 4
+    g = torch.Generator().manual_seed(0)
+    axis = torch.nn.functional.normalize(torch.randn(targets.obj_id.shape[0], 3, generator=g), dim=1)
+    R0 = axis_angle_to_matrix(axis * math.radians(40)) @ targets.R
+    R1, t1, ok1 = refine_icp(R0, targets.t, points, obs, valid, 30, max_points=256, accept_ratio=1.0)
+    R1s, t1s, ok1s = refine_icp(R0, targets.t, points, obs, valid, 30, max_points=256, accept_ratio=1.0, starts=1)
+    assert torch.equal(R1, R1s) and torch.equal(t1, t1s) and torch.equal(ok1, ok1s)
+    Rm, tm, okm = refine_icp(R0, targets.t, points, obs, valid, 30, max_points=256, accept_ratio=1.0, starts=13, start_angle=0.5)
+    assert okm[seen].all()
+
+    def rms(R: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
+        d, _ = nearest_model_points((obs - t[:, None]) @ R, points)
+        w = valid.float()
+        return ((d.square() * w).sum(1) / w.sum(1).clamp_min(1)).sqrt()
+
+    assert (rms(Rm, tm)[seen] <= rms(R1, t1)[seen] + 1e-4).all()  # the choice reads the 256 points ICP used: 0.1 mm slack on all
+    sym = torch.tensor([dm.objects[int(o)].symmetric for o in targets.obj_id])
+    err1, errm = (torch.rad2deg(rotation_error(R, targets.R)) for R in (R1, Rm))
+    keep = seen & ~sym  # the asymmetric objects: their rotation error is defined without the symmetries
+    assert keep.sum() >= 3
+    assert err1[keep].max() > 15 and errm[keep].max() < 6
 
 
 def test_on_the_synth_views_gt_depth_brings_turned_poses_back(dm, batch):
@@ -149,10 +196,11 @@ def test_the_module_refines_with_icp_and_names_a_wrong_option(dm, batch):
         DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="rgbd")
     with pytest.raises(ValueError, match="model.test_refine=icp compares the model with the 3D points"):
         DGECN(lambda objects: DGECNExtractor(objects, **{**SMALL, "use_depth": False}), RansacEPnP(), dm.objects, test_refine="icp", icp_refine=ICP)
-    with pytest.raises(ValueError, match="model.icp_refine needs exactly iterations, points, max_points, trim, accept_ratio"):
+    with pytest.raises(ValueError, match="model.icp_refine needs exactly iterations, points, max_points, trim, accept_ratio, starts, start_angle"):
         DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="icp", icp_refine={"iterations": 3})
-    with pytest.raises(ValueError, match=r"model.icp_refine: iterations, points and max_points >= 1, trim in \(0, 1\]"):
-        DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="icp", icp_refine={**ICP, "trim": 1.5})
+    for bad in ({"trim": 1.5}, {"starts": 0}):
+        with pytest.raises(ValueError, match=r"model.icp_refine: iterations, points, max_points and starts >= 1, trim in \(0, 1\]"):
+            DGECN(lambda objects: DGECNExtractor(objects, **SMALL), RansacEPnP(), dm.objects, test_refine="icp", icp_refine={**ICP, **bad})
 
 
 def test_correspondences_surface_needs_the_dense_forms_mask():

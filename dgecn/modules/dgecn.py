@@ -84,9 +84,10 @@ class DGECN(PoseModule):
             (``icp``: ``dgecn.pnp.icp_refine``; ours, not the paper's).
         depth_refine: ``{iterations, cells_per_diameter, points}`` of ``test_refine=depth`` (points:
             the model points rendered, at most this many per object).
-        icp_refine: ``{iterations, points, max_points, trim, accept_ratio}`` of ``test_refine=icp``
-            (points: the model points paired with, at most this many per object; max_points: the
-            RoI's observed points that take part, at most this many).
+        icp_refine: ``{iterations, points, max_points, trim, accept_ratio, starts, start_angle}`` of
+            ``test_refine=icp`` (points: the model points paired with, at most this many per object;
+            max_points: the RoI's observed points that take part, at most this many; starts: ICP
+            from the pose and ``starts - 1`` turns of it by ``start_angle`` radians, the best fit kept).
         pose_grad_x2d: L_p's gradient reaches the sparse hypotheses' 2D positions, so the keypoint
             head learns from L_p as from L_k (the paper's end to end). ``False`` detaches them:
             L_p trains the head and, through the hypotheses' features (their confidences),
@@ -136,7 +137,7 @@ class DGECN(PoseModule):
 
     #: model.test_refine -> (the config block of its options, their names)
     REFINE_OPTIONS = {"depth": ("depth_refine", ("iterations", "cells_per_diameter", "points")),
-                      "icp": ("icp_refine", ("iterations", "points", "max_points", "trim", "accept_ratio"))}
+                      "icp": ("icp_refine", ("iterations", "points", "max_points", "trim", "accept_ratio", "starts", "start_angle"))}
 
     def _init_test_refine(self, test_refine: str, options: Mapping[str, Mapping[str, float] | None]) -> None:
         if test_refine not in ("none", *self.REFINE_OPTIONS):
@@ -158,10 +159,11 @@ class DGECN(PoseModule):
                 raise ValueError(f"model.depth_refine: iterations >= 1, cells_per_diameter >= 2 and points >= 1 expected, got {self.depth_refine}")
         else:
             self.icp_refine = {"iterations": int(opts["iterations"]), "points": int(opts["points"]), "max_points": int(opts["max_points"]),
-                               "trim": float(opts["trim"]), "accept_ratio": float(opts["accept_ratio"])}
+                               "trim": float(opts["trim"]), "accept_ratio": float(opts["accept_ratio"]),
+                               "starts": int(opts["starts"]), "start_angle": float(opts["start_angle"])}
             icp = self.icp_refine
-            if min(icp["iterations"], icp["points"], icp["max_points"]) < 1 or not 0.0 < icp["trim"] <= 1.0 or not icp["accept_ratio"] > 0.0:
-                raise ValueError(f"model.icp_refine: iterations, points and max_points >= 1, trim in (0, 1] and accept_ratio > 0 expected, got {icp}")
+            if min(icp["iterations"], icp["points"], icp["max_points"], icp["starts"]) < 1 or not 0.0 < icp["trim"] <= 1.0 or not icp["accept_ratio"] > 0.0:
+                raise ValueError(f"model.icp_refine: iterations, points, max_points and starts >= 1, trim in (0, 1] and accept_ratio > 0 expected, got {icp}")
             opts = icp
         # not in the state dict: a checkpoint loads whatever test_refine it was trained with
         self.register_buffer("refine_points", ObjectTable(self.objects, int(opts["points"])).points, persistent=False)
@@ -187,7 +189,8 @@ class DGECN(PoseModule):
         N = corr.num_instances
         icp = self.icp_refine
         R, t, _ = refine_icp(est.R, est.t, self.refine_points[rows], corr.surface.flatten(2).transpose(1, 2),
-                             corr.mask.reshape(N, -1), icp["iterations"], icp["trim"], icp["accept_ratio"], icp["max_points"])
+                             corr.mask.reshape(N, -1), icp["iterations"], icp["trim"], icp["accept_ratio"], icp["max_points"],
+                             starts=icp["starts"], start_angle=icp["start_angle"])
         return PoseEstimate(R, t, est.valid, est.score)
 
     @property

@@ -8,6 +8,12 @@ model point under the current pose and solves the rigid motion that best aligns 
 (Kabsch/Umeyama, no scale), ``iterations`` times. Each observed point looks for its nearest
 model point (not the reverse), so a partial view pairs with the part of the model it shows.
 
+ICP only finds the nearest minimum: a pose turned 20-40 deg may settle where a part of the
+surface fits the wrong part of the model. ``starts > 1`` runs it from the pose and from
+``starts - 1`` turns of it by ``start_angle`` about axes spread over the sphere
+(``start_rotations``), all instances and starts in one batch, and keeps each instance's result
+whose observed points lie closest to the model (RMS), before the gate below.
+
 The pairs of ``trim`` x their number with the smallest distances take part (1 = all). The refined
 pose replaces the head's only where it explains the surface clearly better: its RMS point-to-model
 distance is below ``accept_ratio`` times the head's pose's (a pose that ICP moves without a
@@ -21,9 +27,11 @@ input, ``model.test_depth=gt``).
 
 from __future__ import annotations
 
+import math
+
 import torch
 
-__all__ = ["nearest_model_points", "refine_icp", "rigid_fit", "subsample_valid"]
+__all__ = ["nearest_model_points", "refine_icp", "rigid_fit", "start_rotations", "subsample_valid"]
 
 
 def subsample_valid(points: torch.Tensor, valid: torch.Tensor, max_points: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -72,6 +80,25 @@ def rigid_fit(source: torch.Tensor, target: torch.Tensor, weight: torch.Tensor) 
     return torch.where(empty[:, None, None], eye, R), torch.where(empty[:, None], torch.zeros_like(t), t)
 
 
+def start_rotations(count: int, angle: float, dtype: torch.dtype = torch.float32, device: torch.device | None = None) -> torch.Tensor:
+    """``(count, 3, 3)``: the identity, then ``count - 1`` rotations by ``angle`` radians about axes
+    spread evenly over the sphere (a Fibonacci lattice), deterministic."""
+    if count < 1:
+        raise ValueError(f"model.icp_refine.starts must be >= 1, got {count}")
+    out = [torch.eye(3, dtype=torch.float64)]
+    n = count - 1
+    for i in range(n):
+        z = 1.0 - (2.0 * i + 1.0) / n
+        r = math.sqrt(max(0.0, 1.0 - z * z))
+        phi = i * math.pi * (3.0 - math.sqrt(5.0))
+        axis = torch.tensor([r * math.cos(phi), r * math.sin(phi), z], dtype=torch.float64)
+        K = torch.zeros(3, 3, dtype=torch.float64)
+        K[0, 1], K[0, 2], K[1, 2] = -axis[2], axis[1], -axis[0]
+        K = K - K.T
+        out.append(torch.eye(3, dtype=torch.float64) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K))
+    return torch.stack(out).to(dtype=dtype, device=device)
+
+
 def _rms_to_model(R: torch.Tensor, t: torch.Tensor, model_points: torch.Tensor, observed: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
     """``(N,)`` metres: the RMS distance of the valid observed points to the model at ``(R, t)``."""
     d, _ = nearest_model_points((observed - t[:, None]) @ R, model_points)
@@ -91,6 +118,8 @@ def refine_icp(
     max_points: int | None = None,
     min_points: int = 20,
     tol: float = 1e-6,
+    starts: int = 1,
+    start_angle: float = 0.5,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """The pose ``(R (N, 3, 3), t (N, 3) metres)`` refined by point-to-point ICP against the
     camera-frame ``observed (N, Q, 3)`` metres surface points (``observed_valid (N, Q)``) of the
@@ -100,7 +129,10 @@ def refine_icp(
     under the current pose, keeps the ``trim`` fraction of the pairs closest (at least 3), and
     solves the rigid motion that aligns them (``rigid_fit``); the steps stop early once no pose
     moves by more than ``tol`` (rotation-matrix entries, metres). ``max_points``: at most this
-    many of each instance's valid points take part (``subsample_valid``; None = all). An instance keeps its input pose
+    many of each instance's valid points take part (``subsample_valid``; None = all). ``starts``: ICP runs from
+    the pose and from ``starts - 1`` turns of it by ``start_angle`` radians about its origin
+    (``start_rotations``; cost x ``starts``), and each instance keeps the result with the smallest
+    RMS distance of its observed points to the model. An instance keeps its input pose
     when it has fewer than ``min_points`` valid points, when the result is not finite, or when
     the result's RMS distance of the observed points to the model is not below ``accept_ratio``
     times the input pose's (1 = any improvement)."""
@@ -112,6 +144,8 @@ def refine_icp(
         raise ValueError(f"model.icp_refine.accept_ratio must be > 0, got {accept_ratio}")
     if max_points is not None and max_points < 1:
         raise ValueError(f"model.icp_refine.max_points must be >= 1, got {max_points}")
+    if starts < 1:
+        raise ValueError(f"model.icp_refine.starts must be >= 1, got {starts}")
     if R.shape[0] == 0:
         return R, t, torch.zeros(0, dtype=torch.bool, device=R.device)
     R0, t0 = R, t
@@ -123,7 +157,16 @@ def refine_icp(
     count = valid.sum(1)
     n_keep = torch.ceil(trim * count.to(torch.float32)).long().clamp(min=3)
     rows = torch.arange(R.shape[0], device=R.device)
-    Ri, ti = R, t
+    C = int(starts)
+    if C > 1:  # each instance's pose turned about its origin by start_rotations, all run at once
+        D = start_rotations(C, start_angle, R.dtype, R.device)
+        Ri = (D[None] @ R[:, None]).reshape(-1, 3, 3)
+        ti = t.repeat_interleave(C, 0)
+        model_points, observed, valid = (x.repeat_interleave(C, 0) for x in (model_points, observed, valid))
+        n_keep = n_keep.repeat_interleave(C, 0)
+        rows = torch.arange(Ri.shape[0], device=R.device)
+    else:
+        Ri, ti = R, t
     for _ in range(iterations):
         dist, index = nearest_model_points((observed - ti[:, None]) @ Ri, model_points)  # observed in the model frame
         dist = dist.masked_fill(~valid, float("inf"))
@@ -138,6 +181,12 @@ def refine_icp(
         Ri, ti = R_new, t_new
         if moved <= tol:
             break
+    if C > 1:  # each instance's start whose result fits its surface best
+        rms = _rms_to_model(Ri, ti, model_points, observed, valid)
+        rms = torch.where(torch.isfinite(rms) & torch.isfinite(Ri).flatten(1).all(1) & torch.isfinite(ti).all(1), rms, torch.full_like(rms, float("inf")))
+        best = rms.view(-1, C).argmin(1) + torch.arange(R.shape[0], device=R.device) * C
+        Ri, ti = Ri[best], ti[best]
+        model_points, observed, valid = model_points[best], observed[best], valid[best]
     ok = (count >= min_points) & torch.isfinite(Ri).flatten(1).all(1) & torch.isfinite(ti).all(1)
     if ok.any():
         better = _rms_to_model(Ri, ti, model_points, observed, valid) < accept_ratio * _rms_to_model(R, t, model_points, observed, valid)
