@@ -12,7 +12,8 @@
 # objects' depth error to ~0.031 (val depth_abs_rel_obj); model.test_refine=icp (each pose aligned by
 # ICP with the refit DRN's points in its mask, in val and test) then gives the best measured figure
 # from images: three refits of a 70-min cpu_long run, 44.9 / 44.9 / 43.3 % -> 49.6 / 53.5 / 48.0 % (mean 50.4; the log);
-# on a weaker run (seed=3, 32.3 %: its rotation, which the refit leaves as it is, 63 % against 69) 41.7 -> 46.4 %.
+# on weaker runs (seed=3, 32.3 %: its rotation, which the refit leaves as it is, 63 % against 69) 41.7 -> 46.4 %;
+# (seed=4, 30.0 %, rotation 57 %) 30.0 -> 33.8 % (the checkpoint val kept; its last 35.6 -> 41.3 %).
 task_name: depth_refit
 refit_from: ???           # the trained DGECN run's checkpoint (its extractor and head)
 extractor:

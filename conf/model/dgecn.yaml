@@ -35,8 +35,10 @@ icp_refine:               # test_refine=icp; chosen on the synth val split (thre
   points: 500             # model points each observed point looks for its nearest in (stride subsample of models_eval; 1500: the same on val)
   max_points: 256         # the RoI's observed points (of up to out_size^2 in the mask) that take part, evenly spread (all: the same on val)
   trim: 1.0               # the fraction of the closest pairs each step fits (1 = all; 0.7-0.9 did no better on val)
-  starts: 1               # ICP runs from this many rotations of the head's pose (the pose itself + starts-1 turned by start_angle)
-  start_angle: 0.5        # radians; the result that fits the surface best (RMS) is kept, then gated by accept_ratio
+  starts: 1               # ICP from the pose and starts-1 turns of it by start_angle, the result that fits the surface best (RMS) kept,
+                          # then gated by accept_ratio. With the DRN's depth no gain on val (a refit's checkpoint: 43.4 / 43.6 / 43.1 %
+                          # at 1 / 13 / 25 starts); with the GT depth map (RGB-D) 59.5 -> 61.4 % at 13 (the log, 2026-12-23)
+  start_angle: 0.5        # radians (0.5 = 29 deg: the heads' median rotation error on synth is ~20 deg)
   accept_ratio: 0.5       # keep ICP's pose only where its RMS point-to-model distance is below this x the head's pose's: without the
                           # gate ICP drifts where the DRN's object shape is poor (val: -1.8 points on an unrefit cpu_long checkpoint, +0.6 with it)
 loss_num_points: 500
