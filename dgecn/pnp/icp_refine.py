@@ -31,6 +31,8 @@ import math
 
 import torch
 
+from ..geometry import axis_angle_to_matrix
+
 __all__ = ["nearest_model_points", "refine_icp", "rigid_fit", "start_rotations", "subsample_valid"]
 
 
@@ -85,18 +87,14 @@ def start_rotations(count: int, angle: float, dtype: torch.dtype = torch.float32
     spread evenly over the sphere (a Fibonacci lattice), deterministic."""
     if count < 1:
         raise ValueError(f"model.icp_refine.starts must be >= 1, got {count}")
-    out = [torch.eye(3, dtype=torch.float64)]
     n = count - 1
-    for i in range(n):
-        z = 1.0 - (2.0 * i + 1.0) / n
-        r = math.sqrt(max(0.0, 1.0 - z * z))
-        phi = i * math.pi * (3.0 - math.sqrt(5.0))
-        axis = torch.tensor([r * math.cos(phi), r * math.sin(phi), z], dtype=torch.float64)
-        K = torch.zeros(3, 3, dtype=torch.float64)
-        K[0, 1], K[0, 2], K[1, 2] = -axis[2], axis[1], -axis[0]
-        K = K - K.T
-        out.append(torch.eye(3, dtype=torch.float64) + math.sin(angle) * K + (1.0 - math.cos(angle)) * (K @ K))
-    return torch.stack(out).to(dtype=dtype, device=device)
+    i = torch.arange(n, dtype=torch.float64)
+    z = 1.0 - (2.0 * i + 1.0) / max(n, 1)
+    r = (1.0 - z * z).clamp_min(0.0).sqrt()
+    phi = i * math.pi * (3.0 - math.sqrt(5.0))  # the golden angle
+    axes = torch.stack((r * phi.cos(), r * phi.sin(), z), 1)
+    turns = axis_angle_to_matrix(torch.cat((torch.zeros(1, 3, dtype=torch.float64), axes * angle)))
+    return turns.to(dtype=dtype, device=device)
 
 
 def _rms_to_model(R: torch.Tensor, t: torch.Tensor, model_points: torch.Tensor, observed: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
