@@ -41,6 +41,7 @@ import torch
 from ..extractors.base import Correspondences
 from ..geometry import project, transform
 from ..metrics import PoseMetrics
+from ..modules.base import pose_targets
 from ..pnp.base import PoseEstimate
 from ..pnp.ransac_epnp import checked_pose
 from .common import build_model, compose_train, write_json
@@ -175,8 +176,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
             out = ex(batch, ex.gt_rois(batch))
             corr = ex.correspondences(out, batch)
             kp = _keypoints_of(corr, name)
-            inst = batch["inst"]
-            R_gt, t_gt, K = inst["R"].to(kp.dtype), inst["t"].to(kp.dtype), corr.K
+            gt = pose_targets(batch)  # one row per GT instance, as gt_rois' RoIs
+            R_gt, t_gt, K = gt.R.to(kp.dtype), gt.t.to(kp.dtype), corr.K
             gt2d = project(transform(kp, R_gt, t_gt), K)
             points = keypoint_aggregates(corr.x2d, corr.weight, corr.valid, gt2d)
             est = {"head": model.head(corr)} | {m: solve_keypoints(kp, points[m], K) for m in METHODS[1:]}
