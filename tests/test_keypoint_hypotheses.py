@@ -7,7 +7,15 @@ import math
 import pytest
 import torch
 
-from dgecn.benchmarks.keypoint_hypotheses import METHODS, _keypoints_of, keypoint_aggregates, keypoint_errors, main, solve_keypoints
+from dgecn.benchmarks.keypoint_hypotheses import (
+    METHODS,
+    _keypoints_of,
+    keypoint_aggregates,
+    keypoint_errors,
+    main,
+    reprojection_residual,
+    solve_keypoints,
+)
 from dgecn.extractors.base import Correspondences
 from dgecn.geometry import axis_angle_to_matrix, project, transform
 
@@ -73,9 +81,15 @@ def test_solve_keypoints_recovers_a_pose_and_needs_four_points(K64):
     est = solve_keypoints(kp, x2d, K)
     assert est.valid.all()
     assert torch.allclose(est.R, R, atol=1e-6) and torch.allclose(est.t, t, atol=1e-6)
+    assert reprojection_residual(kp, x2d, est, K).tolist() == pytest.approx([0.0, 0.0], abs=1e-5)
+    moved = x2d.clone()
+    moved[1, 0, 0] += 9.0  # one keypoint of nine 9 px off: the pose absorbs part of it, the rest stays as residual
+    res = reprojection_residual(kp, moved, solve_keypoints(kp, moved, K), K)
+    assert 0.5 < res[1].item() < 3.0
     x2d[1, :6] = NAN  # 3 left: no pose
     est = solve_keypoints(kp, x2d, K)
     assert est.valid.tolist() == [True, False] and torch.equal(est.R[1], torch.eye(3, dtype=torch.float64))
+    assert math.isnan(reprojection_residual(kp, x2d, est, K)[1].item())
 
 
 def test_dense_hypotheses_are_refused():
@@ -108,7 +122,7 @@ def test_main_scores_every_method_on_the_split(root, tmp_path):
     assert gt["ad_0.1d_rot"] == pytest.approx(100.0) and gt["re_median_deg"] < 0.05
     assert all(0.0 <= r["rotation"][m]["ad_0.1d_rot"] <= 100.0 for m in METHODS)
     px = r["pixels"]["all"]
-    assert px["oracle"] <= px["top1"] and px["oracle"] <= px["centroid"] and px["spread"] > 0
+    assert px["oracle"] <= px["top1"] and px["oracle"] <= px["centroid"] and px["spread"] > 0 and px["centroid_residual"] >= 0
     with pytest.raises(SystemExit):
         main(["--ckpt", str(tmp_path / "untrained.ckpt"), "--batches", "-1", *overrides])
     with pytest.raises(FileNotFoundError, match="--ckpt"):

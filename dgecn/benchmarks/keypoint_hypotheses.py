@@ -21,7 +21,10 @@ error over the object's symmetries (``re_median``, degrees):
 It also prints the keypoints' image errors (pixels, mean over keypoints and instances) of the
 top-1, centroid and oracle hypotheses, and the clouds' spread (the weighted RMS distance of the
 hypotheses to their centroid). A centroid error well above ``spread / sqrt(M)`` is a cloud
-whose hypotheses agree on the wrong place: the network's belief, not its noise.
+whose hypotheses agree on the wrong place: the network's belief, not its noise. And the
+centroids' residual to the pose solved from them: small beside their error to the GT, the
+keypoints of an instance agree with one another on a wrong pose (no robust estimator can
+reject them), large, they contradict each other.
 
 For extractors whose hypotheses are keypoints (every hypothesis of a group has the group's 3D
 point: ``extractor=dgecn|segdriven|pvnet``); dense extractors (``gdrnet``) are refused.
@@ -46,7 +49,7 @@ from ..pnp.base import PoseEstimate
 from ..pnp.ransac_epnp import checked_pose
 from .common import build_model, compose_train, write_json
 
-__all__ = ["METHODS", "keypoint_aggregates", "keypoint_errors", "solve_keypoints", "main"]
+__all__ = ["METHODS", "keypoint_aggregates", "keypoint_errors", "reprojection_residual", "solve_keypoints", "main"]
 
 #: the rotations compared, in the order printed
 METHODS = ("head", "top1", "centroid", "oracle", "gt")
@@ -131,6 +134,14 @@ def solve_keypoints(x3d: torch.Tensor, x2d: torch.Tensor, K: torch.Tensor) -> Po
     return PoseEstimate(torch.as_tensor(Rs, dtype=dt, device=dev), torch.as_tensor(ts, dtype=dt, device=dev), torch.as_tensor(oks, device=dev))
 
 
+def reprojection_residual(x3d: torch.Tensor, x2d: torch.Tensor, est: PoseEstimate, K: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` pixels: the mean distance of the keypoints ``x2d (N, G, 2)`` (NaN rows left out)
+    to the projections of ``x3d (N, G, 3)`` under the pose ``est`` solved from them; NaN where
+    the solve failed. Small beside the keypoints' error to the GT: they agree on one wrong pose."""
+    d = (project(transform(x3d, est.R.to(x3d.dtype), est.t.to(x3d.dtype)), K.to(x3d.dtype)) - x2d).norm(dim=-1).nanmean(-1)
+    return torch.where(est.valid, d, torch.full_like(d, float("nan")))
+
+
 def _keypoints_of(corr: Correspondences, extractor_name: str) -> torch.Tensor:
     """``(N, G, 3)``: the group's 3D point, checked to be the same for every hypothesis of a group."""
     kp = corr.x3d[:, :, 0]
@@ -166,7 +177,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
     model.eval()
     ex, name = model.extractor, str(cfg.extractor._target_)
     metrics = {m: PoseMetrics(dm.objects, bop19=False) for m in METHODS}
-    pixels: dict[str, list[torch.Tensor]] = {k: [] for k in ("top1", "centroid", "oracle", "spread")}
+    pixels: dict[str, list[torch.Tensor]] = {k: [] for k in ("top1", "centroid", "oracle", "spread", "centroid_residual")}
     obj_ids: list[torch.Tensor] = []
     M = 0
     with torch.no_grad():
@@ -185,6 +196,7 @@ def main(argv: Sequence[str] | None = None) -> dict:
                 metrics[m].update(corr.obj_id, e.R, e.t, R_gt, t_gt, K, e.valid)
             for k, v in keypoint_errors(corr.x2d, corr.weight, corr.valid, points).items():
                 pixels[k].append(v)
+            pixels["centroid_residual"].append(reprojection_residual(kp, points["centroid"], est["centroid"], K))
             obj_ids.append(corr.obj_id)
             M = corr.x2d.shape[2]
     if not obj_ids:
@@ -209,9 +221,10 @@ def main(argv: Sequence[str] | None = None) -> dict:
         cells = [(r["ad_0.1d_rot"], r["re_median_deg"])] + [(r["per_object"][c]["ad_0.1d_rot"], r["per_object"][c]["re_median_deg"])
                                                             if c in r["per_object"] else (float("nan"), float("nan")) for c in cols[1:]]
         print(f"{m:10s}" + "".join(f"{x:8.1f} ({y:5.1f})" for x, y in cells))
-    print(f"keypoint image error, px (mean): top1 / centroid / oracle / cloud spread; spread / sqrt({M}) = the centroid's noise")
+    print(f"keypoint image error, px (mean): top1 / centroid / oracle / cloud spread (spread / sqrt({M}): the centroid's noise) / "
+          "the centroids' residual to the pose solved from them")
     for key, v in [("all", result["pixels"]["all"]), *[(names[int(o)], d) for o, d in result["pixels"]["per_object"].items()]]:
-        print(f"  {key:10s} {v['top1']:6.1f} {v['centroid']:6.1f} {v['oracle']:6.1f} {v['spread']:6.1f}")
+        print(f"  {key:10s} {v['top1']:6.1f} {v['centroid']:6.1f} {v['oracle']:6.1f} {v['spread']:6.1f} {v['centroid_residual']:6.1f}")
     write_json(a.json, result)
     return result
 
