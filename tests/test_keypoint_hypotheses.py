@@ -127,3 +127,24 @@ def test_main_scores_every_method_on_the_split(root, tmp_path):
         main(["--ckpt", str(tmp_path / "untrained.ckpt"), "--batches", "-1", *overrides])
     with pytest.raises(FileNotFoundError, match="--ckpt"):
         main(["--ckpt", str(tmp_path / "missing.ckpt"), *overrides])
+
+
+@pytest.mark.parametrize("extractor", ["pvnet", "gdrnet"])
+def test_main_takes_keypoint_extractors_and_refuses_dense_ones(root, tmp_path, extractor):
+    """PVNet's voted hypotheses are keypoints (their GT projections solve exactly); GDR-Net's
+    dense coordinates are not, and the error names the extractor."""
+    from dgecn.benchmarks.common import build_model, compose_train
+
+    overrides = [f"data.root={root}", "data.batch_size=2", f"extractor={extractor}"]
+    torch.manual_seed(0)
+    _, model = build_model(compose_train(["model=dgecn", *overrides]), "test")
+    ckpt = {"state_dict": model.state_dict()}
+    model.on_save_checkpoint(ckpt)
+    torch.save(ckpt, tmp_path / "untrained.ckpt")
+    args = ["--ckpt", str(tmp_path / "untrained.ckpt"), "--batches", "1", *overrides]
+    if extractor == "gdrnet":
+        with pytest.raises(ValueError, match="GDRNetExtractor.*dense extractor"):
+            main(args)
+    else:
+        r = main(args)
+        assert r["instances"] > 0 and r["rotation"]["gt"]["ad_0.1d_rot"] == pytest.approx(100.0)
