@@ -24,7 +24,9 @@ hypotheses to their centroid). A centroid error well above ``spread / sqrt(M)`` 
 whose hypotheses agree on the wrong place: the network's belief, not its noise. And the
 centroids' residual to the pose solved from them: small beside their error to the GT, the
 keypoints of an instance agree with one another on a wrong pose (no robust estimator can
-reject them), large, they contradict each other.
+reject them), large, they contradict each other. The pixel errors of a symmetric object's
+keypoints include its symmetry's ambiguity (its GT keypoints are those of one of the equivalent
+poses), which its rotation score (ADD-S, the symmetries) forgives.
 
 For extractors whose hypotheses are keypoints (every hypothesis of a group has the group's 3D
 point: ``extractor=dgecn|segdriven|pvnet``); dense extractors (``gdrnet``) are refused.
