@@ -24,6 +24,18 @@ from .test_dgecn import SMALL_OVERRIDES
 NAN = float("nan")
 
 
+def _untrained_checkpoint(overrides: list[str], path) -> str:
+    """A checkpoint of the model ``overrides`` build, at its initialisation (as train.py writes one)."""
+    from dgecn.benchmarks.common import build_model, compose_train
+
+    torch.manual_seed(0)
+    _, model = build_model(compose_train(["model=dgecn", *overrides]), "test")
+    ckpt = {"state_dict": model.state_dict()}
+    model.on_save_checkpoint(ckpt)
+    torch.save(ckpt, path)
+    return str(path)
+
+
 def _clouds():
     """One instance, three keypoints of three hypotheses each: keypoint 0 has an invalid
     hypothesis of the highest weight, keypoint 1 weighs nothing, keypoint 2 has none valid."""
@@ -105,16 +117,10 @@ def test_dense_hypotheses_are_refused():
 def test_main_scores_every_method_on_the_split(root, tmp_path):
     """End to end on an untrained extractor: every GT instance scored by the five methods, the
     GT projections solved exactly, the oracle's keypoints never further than the top-1's."""
-    from dgecn.benchmarks.common import build_model, compose_train
-
     overrides = [f"data.root={root}", *SMALL_OVERRIDES, "extractor.mask_threshold=0"]  # untrained: every cell of the RoI in its mask
-    torch.manual_seed(0)
-    _, model = build_model(compose_train(["model=dgecn", *overrides]), "test")
-    ckpt = {"state_dict": model.state_dict()}
-    model.on_save_checkpoint(ckpt)
-    torch.save(ckpt, tmp_path / "untrained.ckpt")
+    ckpt = _untrained_checkpoint(overrides, tmp_path / "untrained.ckpt")
     out = tmp_path / "kh.json"
-    r = main(["--ckpt", str(tmp_path / "untrained.ckpt"), "--json", str(out), *overrides])
+    r = main(["--ckpt", ckpt, "--json", str(out), *overrides])
     assert json.loads(out.read_text())["instances"] == r["instances"] > 0 and r["without_hypotheses"] == 0
     assert set(r["rotation"]) == set(METHODS)
     gt = r["rotation"]["gt"]
@@ -124,7 +130,7 @@ def test_main_scores_every_method_on_the_split(root, tmp_path):
     px = r["pixels"]["all"]
     assert px["oracle"] <= px["top1"] and px["oracle"] <= px["centroid"] and px["spread"] > 0 and px["centroid_residual"] >= 0
     with pytest.raises(SystemExit):
-        main(["--ckpt", str(tmp_path / "untrained.ckpt"), "--batches", "-1", *overrides])
+        main(["--ckpt", ckpt, "--batches", "-1", *overrides])
     with pytest.raises(FileNotFoundError, match="--ckpt"):
         main(["--ckpt", str(tmp_path / "missing.ckpt"), *overrides])
 
@@ -133,15 +139,8 @@ def test_main_scores_every_method_on_the_split(root, tmp_path):
 def test_main_takes_keypoint_extractors_and_refuses_dense_ones(root, tmp_path, extractor):
     """PVNet's voted hypotheses are keypoints (their GT projections solve exactly); GDR-Net's
     dense coordinates are not, and the error names the extractor."""
-    from dgecn.benchmarks.common import build_model, compose_train
-
     overrides = [f"data.root={root}", "data.batch_size=2", f"extractor={extractor}"]
-    torch.manual_seed(0)
-    _, model = build_model(compose_train(["model=dgecn", *overrides]), "test")
-    ckpt = {"state_dict": model.state_dict()}
-    model.on_save_checkpoint(ckpt)
-    torch.save(ckpt, tmp_path / "untrained.ckpt")
-    args = ["--ckpt", str(tmp_path / "untrained.ckpt"), "--batches", "1", *overrides]
+    args = ["--ckpt", _untrained_checkpoint(overrides, tmp_path / "untrained.ckpt"), "--batches", "1", *overrides]
     if extractor == "gdrnet":
         with pytest.raises(ValueError, match="GDRNetExtractor.*dense extractor"):
             main(args)
