@@ -57,6 +57,13 @@ __all__ = ["METHODS", "keypoint_aggregates", "keypoint_errors", "reprojection_re
 METHODS = ("head", "top1", "centroid", "oracle", "gt")
 
 
+def _hypothesis_weights(weight: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+    """``(N, G, M)``: the valid hypotheses' weights (negative ones as 0); a keypoint whose valid
+    hypotheses all weigh 0 weighs them alike (its centroid is their plain mean)."""
+    w = weight.clamp_min(0.0) * valid
+    return torch.where(w.sum(-1, keepdim=True) > 0, w, valid.to(w.dtype))
+
+
 def keypoint_aggregates(x2d: torch.Tensor, weight: torch.Tensor, valid: torch.Tensor, gt2d: torch.Tensor) -> dict[str, torch.Tensor]:
     """One 2D point per keypoint from its hypotheses.
 
@@ -72,8 +79,7 @@ def keypoint_aggregates(x2d: torch.Tensor, weight: torch.Tensor, valid: torch.Te
     """
     N, G, M, _ = x2d.shape
     v = valid.bool()
-    w = weight.clamp_min(0.0) * v
-    w = torch.where(w.sum(-1, keepdim=True) > 0, w, v.to(w.dtype))  # all weights 0: every valid one alike
+    w = _hypothesis_weights(weight, v)
     pick = lambda idx: torch.gather(x2d, 2, idx[..., None, None].expand(N, G, 1, 2))[:, :, 0]  # noqa: E731 - (N, G) -> (N, G, 2)
     top1 = pick(weight.masked_fill(~v, -math.inf).argmax(-1))
     centroid = (x2d * w[..., None]).sum(2) / w.sum(-1, keepdim=True).clamp_min(1e-12)
@@ -97,8 +103,7 @@ def keypoint_errors(x2d: torch.Tensor, weight: torch.Tensor, valid: torch.Tensor
     gt = points["gt"]
     out = {k: (points[k] - gt).norm(dim=-1).nanmean(-1) for k in ("top1", "centroid", "oracle")}
     v = valid.bool()
-    w = weight.clamp_min(0.0) * v
-    w = torch.where(w.sum(-1, keepdim=True) > 0, w, v.to(w.dtype))
+    w = _hypothesis_weights(weight, v)
     sq = ((x2d - points["centroid"][:, :, None]).pow(2).sum(-1) * w).sum(-1) / w.sum(-1).clamp_min(1e-12)  # (N, G)
     sq = torch.where(v.any(-1), sq, torch.full_like(sq, float("nan")))
     out["spread"] = sq.sqrt().nanmean(-1)
