@@ -23,8 +23,9 @@ roi_depth: drn            # drn: the hypotheses' 3D points from the DRN depth (t
                           # (ours). Measured: it lowers the hypotheses' depth error on the objects 0.047 -> 0.042, python train.py 22.5 % (the log)
 roi_context: 0            # levels of a RoI-wide encoder-decoder between the fusion and the heads (2: 32 -> 16 -> 8 cells and back; a cell
                           # sees about 20 of the 32 cells, not 5); 0 = none, the paper's head (ours; docs/dgecn_synth_measurements.md).
-                          # 2 with profile=cpu_long (one run, seed 5): rotation alone 75.8 % (five runs without: 56.8-69.5), test 35.8 %, refit + ICP 41.6 %;
-                          # with python train.py (576 steps) 24.6 % (the default's spread: 18.0-31.2 %)
+                          # 2 with profile=cpu_long: rotation alone 75.8 / 66.3 % (seeds 5 / 3; five runs without: 56.8-69.5, seed 3's 63.0),
+                          # on seed 3's GT RoIs 64.8 % against 64.6 % without: the seed, not the option; with python train.py (576 steps)
+                          # 24.6 % (the default's spread: 18.0-31.2 %)
 xyz_aux: false            # true: an auxiliary head regresses each cell's model coordinates (GDR-Net's xyz map, L1 in the visible mask,
                           # model.lambdas.xyz) from the fused features the keypoint head reads; the hypotheses stay the keypoints (ours)
 use_depth: true           # Table 4: the depth features G_d and G_l in the extractor
