@@ -88,14 +88,18 @@ def check_required(cfg: DictConfig) -> None:
         raise ValueError(f"{e.full_key} has no value (??? in its config): set it on the command line, {e.full_key}=...") from None
 
 
-def configure_runtime(cfg: DictConfig) -> None:
+def configure_runtime(cfg: DictConfig) -> bool:
     """The process settings of a command-line run (``conf/runtime``): the C allocator. Called by
-    train.py, eval.py and predict.py, not by ``train`` / ``evaluate`` (a test process keeps its own)."""
+    train.py, eval.py, predict.py and the benchmarks' ``python -m`` entry points, not by ``train`` /
+    ``evaluate`` / a benchmark's ``main`` (a test process keeps its own). Returns whether the
+    allocator changed."""
     from .allocator import configure_malloc
 
     mode = str(cfg.get("runtime", {}).get("malloc", "system"))
-    if configure_malloc(mode):
+    changed = configure_malloc(mode)
+    if changed:
         log.info("runtime.malloc=%s: big CPU tensors from the heap, freed memory kept for reuse", mode)
+    return changed
 
 
 def build(cfg: DictConfig) -> tuple[Any, Any, L.Trainer]:

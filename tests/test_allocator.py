@@ -60,3 +60,37 @@ def test_a_bad_malloc_mode_names_the_option():
         cfg = compose("train", overrides=["paths.output_dir=unused", "runtime.malloc=bogus"])
     with pytest.raises(ValueError, match="runtime.malloc"):
         configure_runtime(cfg)
+
+
+
+BENCHMARKS = ("inference", "keypoint_generalisation", "keypoint_hypotheses", "loss_balance", "pnp_latency")
+
+# One process for all (each import of the stack costs ~8 s): configure_program with system, then
+# with the default; then every benchmark's ``__main__`` with a bad runtime.malloc, which must
+# fail naming it before the benchmark reads its arguments.
+_PROGRAM = """
+import runpy, sys
+from dgecn.benchmarks.common import configure_program
+print(configure_program(["--ckpt", "x.ckpt", "runtime.malloc=system"]), configure_program(["--ckpt", "x.ckpt", "profile=cpu_long"]))
+for name in sys.argv[1:]:
+    sys.argv = [name, "runtime.malloc=bogus"]
+    try:
+        runpy.run_module("dgecn.benchmarks." + name, run_name="__main__")
+        print(name, "ran")
+    except ValueError as e:
+        print(name, "runtime.malloc must be one of reuse|system, got 'bogus'" in str(e))
+    except SystemExit:  # its argument parser's: it never read runtime.malloc
+        print(name, "exited")
+"""
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
+def test_a_benchmark_run_as_a_program_takes_the_runtime_group():
+    """``configure_program``: conf/runtime's default (reuse) unless the command line's
+    runtime.malloc says otherwise, the benchmark's own arguments left to it; and every
+    ``python -m dgecn.benchmarks.<name>`` applies it first (a test calling ``main()`` keeps its
+    process's allocator)."""
+    out = subprocess.run([sys.executable, "-c", _PROGRAM, *BENCHMARKS], capture_output=True, text=True, check=True, cwd=ROOT).stdout
+    lines = out.strip().splitlines()[-len(BENCHMARKS) - 1:]
+    assert lines[0] == "False True"
+    assert lines[1:] == [f"{name} True" for name in BENCHMARKS]

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import json
+import sys
+from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["CONF_DIR", "build_model", "compose_train", "write_json"]
+__all__ = ["CONF_DIR", "build_model", "compose_train", "configure_program", "write_json"]
 
 CONF_DIR = Path(__file__).resolve().parents[2] / "conf"
 
@@ -16,6 +18,20 @@ def compose_train(overrides: list[str]):
 
     with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
         return compose("train", overrides=overrides)
+
+
+def configure_program(argv: Sequence[str] | None = None) -> bool:
+    """Apply ``conf/runtime``'s process settings (the C allocator) to a benchmark run as a program,
+    as train.py / eval.py / predict.py apply them: the composed default with the command line's
+    (``argv``, else ``sys.argv[1:]``) ``runtime.*`` overrides, so ``runtime.malloc=system`` keeps
+    glibc's defaults. Each benchmark's ``__main__`` calls it before ``main()``; a test calling
+    ``main()`` keeps its process's own. Returns whether the allocator changed. Without it
+    (before 2026-12-24) the benchmarks ran on glibc's defaults: keypoint_hypotheses on 4 batches
+    took 1.4-1.8x the wall time, 40 s of it in the kernel's page faults (the log)."""
+    from dgecn.run import configure_runtime
+
+    args = sys.argv[1:] if argv is None else argv
+    return configure_runtime(compose_train([a for a in args if a.startswith("runtime.")]))
 
 
 def build_model(cfg, stage: str, ckpt: str | None = None):

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import torch
 
-from .common import build_model, compose_train, write_json
+from .common import build_model, compose_train, configure_program, write_json
 
 __all__ = ["main", "measure"]
 
@@ -68,4 +68,5 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    configure_program()
     main()

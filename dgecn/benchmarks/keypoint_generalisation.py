@@ -41,7 +41,7 @@ import torch
 from torch import nn
 
 from ..losses import keypoint_error_sums
-from .common import build_model, compose_train, write_json
+from .common import build_model, compose_train, configure_program, write_json
 
 __all__ = ["main", "keypoint_ratios", "stream"]
 
@@ -178,4 +178,5 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    configure_program()
     main()

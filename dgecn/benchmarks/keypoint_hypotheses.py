@@ -49,7 +49,7 @@ from ..metrics import PoseMetrics
 from ..modules.base import pose_targets
 from ..pnp.base import PoseEstimate
 from ..pnp.ransac_epnp import checked_pose
-from .common import build_model, compose_train, write_json
+from .common import build_model, compose_train, configure_program, write_json
 
 __all__ = ["METHODS", "keypoint_aggregates", "keypoint_errors", "reprojection_residual", "solve_keypoints", "main"]
 
@@ -237,4 +237,5 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    configure_program()
     main()

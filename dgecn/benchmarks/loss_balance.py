@@ -33,7 +33,7 @@ from pathlib import Path
 import torch
 from torch import nn
 
-from .common import build_model, compose_train, write_json
+from .common import build_model, compose_train, configure_program, write_json
 
 __all__ = ["main", "part_of", "term_gradients", "summarise"]
 
@@ -165,4 +165,5 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    configure_program()
     main()

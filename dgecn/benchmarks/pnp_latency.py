@@ -23,7 +23,7 @@ import torch
 
 from dgecn.extractors.base import Correspondences
 
-from .common import compose_train, write_json
+from .common import compose_train, configure_program, write_json
 
 __all__ = ["HEADS", "build_head", "sphere_test_batch", "time_head", "main"]
 
@@ -150,4 +150,5 @@ def main(argv: Sequence[str] | None = None) -> dict:
 
 
 if __name__ == "__main__":
+    configure_program()
     main()
