@@ -62,8 +62,8 @@ def test_a_bad_malloc_mode_names_the_option():
         configure_runtime(cfg)
 
 
-
-BENCHMARKS = ("inference", "keypoint_generalisation", "keypoint_hypotheses", "loss_balance", "pnp_latency")
+# Every benchmark module (what a new one adds is checked too); common.py is their shared code.
+BENCHMARKS = tuple(sorted(p.stem for p in (ROOT / "dgecn" / "benchmarks").glob("*.py") if p.stem not in ("__init__", "common")))
 
 # One process for all (each import of the stack costs ~8 s): configure_program with system, then
 # with the default; then every benchmark's ``__main__`` with a bad runtime.malloc, which must
