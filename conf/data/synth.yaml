@@ -50,6 +50,6 @@ augment:                  # training only; null = off (python train.py: the same
   noise_prob: 0.3
   noise_std: 0.03
   bg_prob: 0.3
-batch_size: 8             # 4 (twice the steps in the same 30 min): rotation alone +4 points, the same score at two seeds (docs/dgecn_synth_measurements.md)
+batch_size: 8             # 4 (twice the steps in the same 30 min): rotation alone +4 points, the same score at two seeds; at profile=cpu_long the same keypoints (docs/dgecn_synth_measurements.md)
 num_workers: 0
 seed: 0

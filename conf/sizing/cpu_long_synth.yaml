@@ -13,7 +13,8 @@
 # A fifth (seed=4, 2026-12-23) 30.0 % (rotation alone 56.8 %); its refit 30.0 / 35.6 % (the checkpoint val kept / the last), with ICP 33.8 / 41.3 %.
 # A sixth (seed=5, extractor.roi_context=2, 2026-12-24) 35.8 % (rotation alone 75.8 %, the best; translation 42.4 %); refit + ICP 41.6 %.
 # A seventh (seed=3 with extractor.roi_context=2, the fourth's pair) 37.3 % (rotation alone 66.3 %; 64.8 against 64.6 % on the GT RoIs:
-# the sixth's rotation was its seed's); refit + ICP 41.2 %. The recipe over eight refits of six runs: mean 45.6 %.
+# the sixth's rotation was its seed's); refit + ICP 41.2 %. An eighth at half the batch (data.batch_size=4, 2304 steps, 58 min)
+# 34.1 %, the batch-8 runs' keypoints; refit + ICP 40.2 %. The recipe over nine refits of seven runs: mean 45.0 %.
 # Distinct views beat repeats at equal steps (64 x 10 against 128 x 5: 11.7 against 19.6 %), but not past 384 scenes:
 # 768 scenes for the same 1152 steps (data.synth.scenes=768 trainer.max_epochs=2 +trainer.max_steps=1152; 60.5 min
 # on 2026-12-21's host) scored 35.9 / 40.0 % (the checkpoint val picked / the last).
