@@ -17,7 +17,7 @@ out_size: 32              # ... and its correspondence grid (roi_size / 4)
 roi_features: align       # align: the full image's FPN features resampled on the RoI grid (RoIAlign, one backbone pass) | crop: the
                           # backbone + FPN again on each RoI's zoom-in crop (the paper's sizes, profile=paper). On 2 CPU cores align
                           # halves the RoIs' cost (a step 3.6 -> 2.6 s before L_p): python train.py 31.2 % ADD(-S)@0.1d in 25.5 min against
-                          # crop's 18.4 % in 28 (one run each; seven runs of align since: 18.0-31.2 %, mean 23.9, the log); profile=cpu|cpu_long on synth keep crop
+                          # crop's 18.4 % in 28 (one run each; eight runs of align since: 18.0-31.2 %, mean 23.5, the log); profile=cpu|cpu_long on synth keep crop
 roi_depth: drn            # drn: the hypotheses' 3D points from the DRN depth (the paper) | refine: that depth x exp(r), r per cell from
                           # a head on the fused RoI features + log(DRN median / (diameter x f / roi_scale)), trained on the GT depth (model.lambdas.roi_depth)
                           # (ours). Measured: it lowers the hypotheses' depth error on the objects 0.047 -> 0.042, python train.py 22.5 % (the log)
@@ -36,7 +36,7 @@ depth:
   tau: 0.1                # DRN: |D_A - D_B| > tau x mean -> uncertain
   drn: remove             # remove (paper) | mean | off
   loss: photometric       # photometric (self-supervised, neighbour views; the paper) | supervised (GT depth; python train.py at object_weight 10 with
-                          # data.num_neighbours=0: 28.5 / 19.9 % at two seeds, the default 23.2 % beside them) | both (profile=cpu_long: 39.3 % against 40.3 %, 40.7 % at object_weight 10; the log)
+                          # data.num_neighbours=0: 28.5 / 19.9 % at two seeds, the default 23.2 / 21.0 % beside them) | both (profile=cpu_long: 39.3 % against 40.3 %, 40.7 % at object_weight 10; the log)
   smoothness: 1.0e-3      # edge-aware smoothness weight (Monodepth2)
   photometric_scale: 0.5  # the photometric loss at half the image size (its cost /4; 1 = full size)
   object_weight: 1.0      # supervised/both: the objects' pixels (visible masks) weigh this x the background's in the GT-depth term
