@@ -17,7 +17,7 @@ out_size: 32              # ... and its correspondence grid (roi_size / 4)
 roi_features: align       # align: the full image's FPN features resampled on the RoI grid (RoIAlign, one backbone pass) | crop: the
                           # backbone + FPN again on each RoI's zoom-in crop (the paper's sizes, profile=paper). On 2 CPU cores align
                           # halves the RoIs' cost (a step 3.6 -> 2.6 s before L_p): python train.py 31.2 % ADD(-S)@0.1d in 25.5 min against
-                          # crop's 18.4 % in 28 (one run each; eight runs of align since: 18.0-31.2 %, mean 23.5, the log); profile=cpu|cpu_long on synth keep crop
+                          # crop's 18.4 % in 28 (one run each; eight runs of align in all: 18.0-31.2 %, mean 23.5, the log); profile=cpu|cpu_long on synth keep crop
 roi_depth: drn            # drn: the hypotheses' 3D points from the DRN depth (the paper) | refine: that depth x exp(r), r per cell from
                           # a head on the fused RoI features + log(DRN median / (diameter x f / roi_scale)), trained on the GT depth (model.lambdas.roi_depth)
                           # (ours). Measured: it lowers the hypotheses' depth error on the objects 0.047 -> 0.042, python train.py 22.5 % (the log)
