@@ -136,6 +136,26 @@ def test_the_datamodule_makes_the_xyz_targets_only_for_a_model_that_reads_them(t
     assert bool(any((i["regions"] >= 0).any() for i in inst)) == made
 
 
+def test_the_lite2_backbone_group_builds_dgecn_on_its_packaged_imagenet_weights(tmp_path_factory, tmp_path):
+    """``extractor/backbone=efficientnet_lite2`` (the extra ``lite``, in ``dev``): the extractor's
+    FPN takes Lite2's channels and ``build`` loads the wheel's ImageNet weights into it."""
+    import torch
+
+    from dgecn.run import build, packaged_weights_path
+
+    from .synth_fixture import tiny_synth_root
+
+    root = tiny_synth_root(tmp_path_factory)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("train", overrides=[f"data.root={root}", "data=synth", "extractor/backbone=efficientnet_lite2", "logger=csv",
+                                          f"paths.output_dir={tmp_path}", "extractor.roi_size=64", "extractor.out_size=16"])
+    _, model, _ = build(cfg)
+    bb = model.extractor.backbone
+    assert bb.variant == 2 and bb.channels == (24, 48, 120, 352)
+    state = torch.load(packaged_weights_path("efficientnet_lite2"), map_location="cpu", weights_only=True)
+    assert torch.equal(bb.state_dict()["_blocks.20._project_conv.weight"], state["_blocks.20._project_conv.weight"])
+
+
 @pytest.mark.parametrize(("extractor", "pnp"), [("dgecn", "dgpnp"), ("dgecn", "ransac_epnp"), ("dgecn", "patch"), ("pvnet", "dgpnp"), ("pvnet", "pvnet_uncertainty"),
                                             ("segdriven", "pointnet"), ("gdrnet", "patch"), ("gdrnet", "bpnp")])
 def test_dgecn_trains_and_tests_from_images_with_any_head(tmp_path_factory, tmp_path, extractor, pnp):
