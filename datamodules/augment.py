@@ -1,4 +1,5 @@
-"""Training-only photometric augmentation of the BOP reader's images."""
+"""Training-only augmentation of the BOP reader's images: photometric, and the camera-roll draw
+(its geometry is in ``roll``)."""
 
 from __future__ import annotations
 
@@ -21,6 +22,10 @@ class Augment:
         noise_prob: chance of additive Gaussian noise of std ~ U(0, noise_std).
         bg_prob: chance of replacing the background (pixels outside every visible mask) with
             random smooth colour noise; only where the split has masks.
+        roll_prob: chance of rolling the camera about its optical axis by U(-roll_deg,
+            roll_deg) degrees (``datamodules.roll``: image, depth, masks, poses and the
+            neighbour views together; a geometric change, applied before the photometric ones).
+            0 draws nothing, so the other draws are those of a run without the option.
     """
 
     color_prob: float = 0.8
@@ -32,6 +37,20 @@ class Augment:
     noise_prob: float = 0.3
     noise_std: float = 0.03
     bg_prob: float = 0.3
+    roll_prob: float = 0.0
+    roll_deg: float = 30.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= float(self.roll_prob) <= 1.0:
+            raise ValueError(f"data.augment.roll_prob must be in [0, 1], got {self.roll_prob}")
+        if not 0.0 <= float(self.roll_deg) <= 180.0:
+            raise ValueError(f"data.augment.roll_deg must be in [0, 180] degrees, got {self.roll_deg}")
+
+    def roll_angle(self, rng: np.random.Generator) -> float | None:
+        """The camera roll of one training view, radians, or ``None`` for none."""
+        if self.roll_prob <= 0 or self.roll_deg <= 0 or rng.random() >= self.roll_prob:
+            return None
+        return float(np.deg2rad(rng.uniform(-self.roll_deg, self.roll_deg)))
 
     def __call__(self, rgb: np.ndarray, fg: np.ndarray | None, rng: np.random.Generator) -> np.ndarray:
         """``rgb (H, W, 3)`` float [0, 1]; ``fg (H, W)`` bool union of visible masks or ``None``."""

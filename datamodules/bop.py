@@ -11,7 +11,10 @@ Augmentation (training only) changes ``rgb``, what the networks see. The neighbo
 not augmented, so a training item also carries ``rgb_unaugmented``, the image as stored: the
 photometric loss compares the neighbours, warped, with it (as Monodepth2 feeds the network
 the jittered frame and computes its loss on the original ones). Without augmentation the key
-is absent and ``rgb`` is that image.
+is absent and ``rgb`` is that image. The camera roll (``augment.roll_prob``) is the one
+geometric augmentation: it moves the image, depth, masks, poses and neighbour views together
+(``roll``), so ``rgb_unaugmented`` is the rolled view, and ``image_valid`` marks the pixels it
+has from the stored view (its corners are 0).
 
 The scene index and the neighbour views' pairing live in ``bop_scenes``, the augmentation in
 ``augment``; their names are re-exported here.
@@ -37,6 +40,7 @@ from .checks import check_int, check_number
 from .crops import crop_affine, crop_image, dynamic_zoom_in, xywh_to_center_side
 from .registry import ObjectRegistry
 from .resumable import EpochShuffleSampler, ResumableDataLoader
+from .roll import mask_bbox, roll_matrices, roll_motion, roll_pose, rolled_bbox, warp_rolled
 
 log = logging.getLogger(__name__)
 
@@ -256,7 +260,15 @@ class BOPDataset(Dataset):
         depth = self._load_depth(sc, im_id)
         gt_ids = self._instances(sc, im_id)
         masks = {g: self._load_mask(sc, im_id, g) for g in gt_ids}
+        gts = {g: sc.gt[im_id][g] for g in gt_ids}
         extra = {}
+        roll = self.augment.roll_angle(rng) if self.train and self.augment is not None else None
+        boxes = valid = Rz = A = None
+        if roll is not None:  # the camera rolled about its axis: every geometric quantity moves with it (datamodules.roll)
+            Rz, A = roll_matrices(K, roll)
+            rgb, depth, masks, gts, boxes, valid = self._roll_view(sc, im_id, rgb, depth, masks, gts, K, Rz, A)
+        if self.train and self.augment is not None and self.augment.roll_prob > 0:  # the pixels the view saw (all, unrolled)
+            extra["image_valid"] = torch.from_numpy(valid[None] if valid is not None else np.ones((1, H, W), bool))
         if self.train and self.augment is not None:
             fg = None
             if sc.has_masks:
@@ -268,14 +280,18 @@ class BOPDataset(Dataset):
         inst = []
         seg = np.zeros((H, W), np.int64)  # obj_id of the visible instance per pixel, 0 = background
         for gt_id in gt_ids:
-            g = sc.gt[im_id][gt_id]
-            bbox = self._bbox(sc, im_id, gt_id, K, (W, H))
+            g = gts[gt_id]
+            if masks[gt_id] is not None:  # its visible pixels are the object's, whether or not it is a training instance
+                seg[masks[gt_id]] = g["obj_id"]
+            bbox = boxes[gt_id] if boxes is not None else self._bbox(sc, im_id, gt_id, K, (W, H))
             if bbox is None:
                 continue
-            if masks[gt_id] is not None:
-                seg[masks[gt_id]] = g["obj_id"]
             inst.append(self._instance(rgb, depth, masks[gt_id], K, g, gt_id, bbox, rng, sc.has_depth))
         nbrs = self._neighbours(sc, im_id, rng)
+        nbr_rgb = [self._load_rgb(sc, j) for j, _ in nbrs]
+        if Rz is not None:  # the neighbour cameras rolled alike: their images and the motion to them
+            nbr_rgb = [warp_rolled(img, A) for img in nbr_rgb]
+            nbrs = [(j, roll_motion(T, Rz)) for j, T in nbrs]
         det = {}
         if self.detections is not None:
             found = [d for d in self.detections.get((sc.scene_id, im_id), []) if d["obj_id"] in self.registry.objects]
@@ -292,12 +308,40 @@ class BOPDataset(Dataset):
             "scene_id": torch.tensor(sc.scene_id),
             "im_id": torch.tensor(im_id),
             "instances": inst,
-            "neighbours_rgb": torch.stack([torch.from_numpy(np.ascontiguousarray(self._load_rgb(sc, j).transpose(2, 0, 1))) for j, _ in nbrs])
+            "neighbours_rgb": torch.stack([torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))) for img in nbr_rgb])
             if nbrs
             else torch.zeros(0, 3, H, W),
             "neighbours_T": torch.as_tensor(np.stack([T for _, T in nbrs]) if nbrs else np.zeros((0, 4, 4)), dtype=torch.float32),
             "neighbours_im_id": torch.tensor([j for j, _ in nbrs], dtype=torch.long),
         }
+
+    def _roll_view(self, sc: SceneData, im_id: int, rgb: np.ndarray, depth: np.ndarray | None, masks: dict, gts: dict, K: np.ndarray,
+                   Rz: np.ndarray, A: np.ndarray) -> tuple[np.ndarray, np.ndarray | None, dict, dict, dict, np.ndarray]:
+        """The view rolled by ``(Rz, A)`` (``roll_matrices``): its image, depth, visible masks, poses,
+        boxes (``None`` for an instance the roll leaves below ``min_visib_fract``: its visible
+        fraction scaled by the visible pixels kept) and the pixels the original view saw."""
+        H, W = rgb.shape[:2]
+        rgb = warp_rolled(rgb, A)
+        depth = warp_rolled(depth, A, nearest=True) if depth is not None else None
+        valid = warp_rolled(np.ones((H, W), np.uint8), A, nearest=True) > 0
+        out_masks, out_gts, boxes = {}, {}, {}
+        for gt_id, m in masks.items():
+            g = gts[gt_id]
+            R, t = roll_pose(g["R"], g["t"], Rz)
+            out_gts[gt_id] = dict(g, R=R, t=t)
+            if m is None:
+                out_masks[gt_id] = None
+                box = self._bbox(sc, im_id, gt_id, K, (W, H))
+                boxes[gt_id] = rolled_bbox(box, A, (W, H)) if box is not None else None
+                continue
+            out_masks[gt_id] = warp_rolled(m.astype(np.uint8), A, nearest=True) > 0
+            boxes[gt_id] = mask_bbox(out_masks[gt_id])
+            if boxes[gt_id] is not None and sc.info is not None:
+                inf = sc.info[im_id][gt_id]
+                kept = out_masks[gt_id].sum() / max(float(inf["px_count_visib"]), 1.0)
+                if inf["visib_fract"] * kept < self.min_visib_fract:
+                    boxes[gt_id] = None
+        return rgb, depth, out_masks, out_gts, boxes, valid
 
     def _instance(self, rgb, depth, mask, K, g, gt_id, bbox, rng, split_has_depth) -> dict[str, torch.Tensor]:
         obj = self.registry[g["obj_id"]]
@@ -367,6 +411,8 @@ def collate_bop(samples: list[dict]) -> dict[str, Any]:
     out: dict[str, Any] = {k: torch.stack([s[k] for s in samples]) for k in ("rgb", "K", "depth", "has_depth", "seg", "has_seg", "scene_id", "im_id")}
     if any("rgb_unaugmented" in s for s in samples):  # augmented training images: their stored image (the photometric target)
         out["rgb_unaugmented"] = torch.stack([s.get("rgb_unaugmented", s["rgb"]) for s in samples])
+    if any("image_valid" in s for s in samples):  # rolled training views: the pixels their camera saw (the photometric loss's)
+        out["image_valid"] = torch.stack([s.get("image_valid", torch.ones(1, *s["rgb"].shape[-2:], dtype=torch.bool)) for s in samples])
     insts = [(b, i) for b, s in enumerate(samples) for i in s["instances"]]
     keys = list(insts[0][1]) if insts else []
     out["inst"] = {k: torch.stack([i[k] for _, i in insts]) for k in keys}

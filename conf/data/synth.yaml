@@ -1,6 +1,10 @@
 # Our built-in synthetic BOP dataset, rendered on first use into ${paths.data_dir}/synth_<key>
 # (key = hash of the `synth` parameters) and reused afterwards. Set `root` to use a dataset
 # written with `python -m datamodules.synth --out DIR`.
+defaults:
+  - augment: default   # data/augment: training-only augmentation (conf/data/augment/default.yaml); data.augment=null = none
+  - _self_
+
 _target_: datamodules.bop.BOPDataModule
 dataset: synth
 root: null
@@ -40,16 +44,6 @@ neighbour_order: pose      # the views least rotated from each view (random view
 min_visib_fract: 0.1
 xyz_maps: auto            # GDR-Net's xyz / region targets: auto (from the depth where the split has it, else rendered; none for a model that does not read them) | depth | render | off
 detections: null          # a BOP detections JSON for the test split (model.test_instances=file)
-augment:                  # training only; null = off (python train.py: the same val curve, test 22.3 % against 22.4 %; docs/dgecn_synth_measurements.md)
-  color_prob: 0.8
-  brightness: 0.3
-  contrast: 0.3
-  saturation: 0.3
-  blur_prob: 0.3
-  blur_sigma: 1.5
-  noise_prob: 0.3
-  noise_std: 0.03
-  bg_prob: 0.3
 batch_size: 8             # 4 (twice the steps in the same 30 min): rotation alone +4 points, the same score at two seeds; at profile=cpu_long the same keypoints (docs/dgecn_synth_measurements.md)
 num_workers: 0
 seed: 0

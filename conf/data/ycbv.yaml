@@ -1,6 +1,10 @@
 # YCB-Video in BOP format: python train.py data=ycbv data.root=/path/to/bop/ycbv
 # Expected under data.root: models_eval/, train_pbr/, train_real/, test/ (+ test_targets_bop19.json).
 # PoseCNN's 2949 test keyframes: data.keyframes=/path/to/keyframe.txt (lines SCENE/IMAGE).
+defaults:
+  - augment: default   # data/augment: training-only augmentation (conf/data/augment/default.yaml); data.augment=null = none
+  - _self_
+
 _target_: datamodules.bop.BOPDataModule
 dataset: ycbv
 root: ???
@@ -27,16 +31,6 @@ num_neighbours: 2
 min_visib_fract: 0.1
 xyz_maps: auto            # GDR-Net's xyz / region targets: auto (from the depth where the split has it, else rendered; none for a model that does not read them) | depth | render | off
 detections: null          # a BOP detections JSON for the test split (model.test_instances=file)
-augment:                  # training only; null = off
-  color_prob: 0.8
-  brightness: 0.3
-  contrast: 0.3
-  saturation: 0.3
-  blur_prob: 0.3
-  blur_sigma: 1.5
-  noise_prob: 0.3
-  noise_std: 0.03
-  bg_prob: 0.3
 batch_size: 8
 num_workers: 0
 seed: 0

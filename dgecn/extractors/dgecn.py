@@ -566,6 +566,7 @@ class DGECNExtractor(nn.Module):
         views are not augmented, so the jittered ``rgb`` would not match them anywhere)."""
         total = 0.0
         rgb, K, nbr = batch.get("rgb_unaugmented", batch["rgb"]), batch["K"], batch["neighbours_rgb"]
+        valid = batch.get("image_valid")  # rolled views: the pixels their cameras saw
         s = self.photometric_scale
         if s < 1 and self.depth_loss_mode != "supervised":
             B, S = nbr.shape[:2]
@@ -575,6 +576,8 @@ class DGECNExtractor(nn.Module):
             sx, sy = size[1] / batch["rgb"].shape[-1], size[0] / batch["rgb"].shape[-2]
             A = torch.tensor([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]], dtype=K.dtype, device=K.device)
             K = A @ K  # pixel centres: u' = s (u + 0.5) - 0.5
+            if valid is not None:  # a cell is valid when all of its pixels are
+                valid = F.interpolate(valid.to(rgb.dtype), size=size, mode="area") > 0.999
         weight = None
         if self.depth_object_weight != 1 and self.depth_loss_mode != "photometric":
             on_object = (batch["seg"] > 0) & batch["has_seg"].view(-1, 1, 1)
@@ -587,8 +590,9 @@ class DGECNExtractor(nn.Module):
             if self.depth_loss_mode in ("photometric", "both"):
                 d = F.interpolate(depth, size=rgb.shape[-2:], mode="area") if s < 1 else depth
                 q = F.interpolate(disp, size=rgb.shape[-2:], mode="area") if s < 1 else disp
-                total = total + photometric_loss(rgb, d, K, nbr, batch["neighbours_T"], batch["neighbours_valid"], ident=ident, target_stats=stats) \
-                    + self.smoothness * smoothness_loss(q, rgb)
+                photometric = photometric_loss(rgb, d, K, nbr, batch["neighbours_T"], batch["neighbours_valid"], ident=ident, target_stats=stats,
+                                               image_valid=valid)
+                total = total + photometric + self.smoothness * smoothness_loss(q, rgb)
             if self.depth_loss_mode in ("supervised", "both"):
                 total = total + supervised_depth_loss(depth, batch["depth"], batch["has_depth"], weight)
         return total / 2

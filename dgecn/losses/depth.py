@@ -52,17 +52,19 @@ def photometric_error(pred: torch.Tensor, target: torch.Tensor, alpha: float = 0
     return alpha * ssim_dissimilarity(pred, target, target_stats).mean(1, keepdim=True) + (1 - alpha) * l1
 
 
-def warp_view(source: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def warp_view(source: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T: torch.Tensor,
+              source_valid: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Synthesise the target view from a source view.
 
     Args:
         source: ``(B, 3, H, W)`` the neighbour image; depth: ``(B, 1, H, W)`` target depth, metres;
         K: ``(B, 3, 3)`` (both views); T: ``(B, 4, 4)`` target-camera -> source-camera motion,
-        ``X_src = T[:3, :3] X + T[:3, 3]``.
+        ``X_src = T[:3, :3] X + T[:3, 3]``; source_valid: ``(B, 1, H, W)`` bool, the source
+        pixels that hold an image (a rolled view's corners do not), or ``None`` for all.
 
     Returns:
         ``warped (B, 3, H, W)`` and ``valid (B, 1, H, W)`` (in front of the source camera and
-        inside its image).
+        inside its image, on a valid source pixel).
     """
     B, _, H, W = depth.shape
     X = backproject(depth, K).flatten(2)  # (B, 3, HW)
@@ -73,6 +75,8 @@ def warp_view(source: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, T: tor
     grid = torch.stack((2 * u / (W - 1) - 1, 2 * v / (H - 1) - 1), -1)
     warped = F.grid_sample(source, grid, mode="bilinear", padding_mode="zeros", align_corners=True)
     valid = (Xs[:, 2].reshape(B, H, W) > 1e-6) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1) & (depth[:, 0] > 0)
+    if source_valid is not None:
+        valid &= F.grid_sample(source_valid.to(source.dtype), grid, mode="nearest", padding_mode="zeros", align_corners=True)[:, 0] > 0.5
     return warped, valid[:, None]
 
 
@@ -93,6 +97,7 @@ def unwarped_error(rgb: torch.Tensor, nbr_rgb: torch.Tensor, nbr_valid: torch.Te
 def photometric_loss(
     rgb: torch.Tensor, depth: torch.Tensor, K: torch.Tensor, nbr_rgb: torch.Tensor, nbr_T: torch.Tensor, nbr_valid: torch.Tensor,
     automask: bool = True, ident: torch.Tensor | None = None, target_stats: tuple[torch.Tensor, torch.Tensor] | None = None,
+    image_valid: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """Mean over counted pixels of the per-pixel minimum photometric error over the neighbours.
 
@@ -102,6 +107,10 @@ def photometric_loss(
         ident: ``unwarped_error(rgb, nbr_rgb, nbr_valid)`` when the caller scores several depths
             of the same views (computed here otherwise); target_stats: ``ssim_stats(rgb)``,
             likewise. Either gives the same loss as without it.
+        image_valid: ``(B, 1, H, W)`` bool, the pixels that hold an image in the target and in
+            its neighbours alike (a rolled training view and its neighbours, rolled by the same
+            angle: ``datamodules.roll``); ``None`` = every pixel. A pixel counts only where it is
+            valid and warps onto a valid neighbour pixel.
 
     Returns:
         scalar; 0 (with a gradient path) when no image has a neighbour.
@@ -113,10 +122,12 @@ def photometric_loss(
     best = torch.full_like(depth, float("inf"))
     for s in range(S):
         ok = nbr_valid[:, s].view(B, 1, 1, 1)
-        warped, valid = warp_view(nbr_rgb[:, s], depth, K, nbr_T[:, s])
+        warped, valid = warp_view(nbr_rgb[:, s], depth, K, nbr_T[:, s], image_valid)
         e = photometric_error(warped, rgb, target_stats=target_stats)
         best = torch.minimum(best, torch.where(valid & ok, e, inf))
     count = torch.isfinite(best)
+    if image_valid is not None:
+        count &= image_valid
     if automask:
         count &= best < (unwarped_error(rgb, nbr_rgb, nbr_valid, target_stats) if ident is None else ident)
     if not count.any():
