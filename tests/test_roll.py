@@ -148,3 +148,28 @@ def test_the_rolled_neighbours_and_their_motion_explain_the_rolled_view(root):
     barely = BOPDataset(root, ["train_pbr"], reg, augment=Augment(**dict(ROLL_ONLY, roll_prob=1e-9)), **kw)[0]
     assert barely["image_valid"].all() and torch.equal(barely["rgb"], stored[0]["rgb"])
     assert "image_valid" not in BOPDataset(root, ["train_pbr"], reg, augment=Augment(), **kw)[0]
+
+
+def test_dgecn_depth_loss_on_a_rolled_batch_prefers_the_true_depth(root):
+    """L_d of the DGECN extractor (at its half-size photometric scale) on a rolled training
+    batch: the rolled GT depth in both decoders scores far below a perturbed one, so the
+    corners' mask survives the downsampling and the rolled motion reaches the loss."""
+    from dgecn.extractors import DGECNExtractor
+
+    reg = ObjectRegistry(root)
+    ds = BOPDataset(root, ["train_pbr"], reg, train=True, augment=Augment(**ROLL_ONLY), num_neighbours=2, neighbour_order="pose")
+    torch.manual_seed(2)
+    batch = collate_bop([ds[0], ds[1]])
+    small = dict(backbone={"depth": 18, "width": 0.25}, fpn_channels=16, roi_size=64, out_size=16, depth_channels=8, fuse_channels=16,
+                 kfa={"k": 4, "channels": 8, "hidden": 8}, num_hypotheses=16,
+                 depth={"min_depth": 0.2, "max_depth": 1.2, "photometric_scale": 0.5, "smoothness": 0.0})
+    ex = DGECNExtractor(reg.objects, **small)
+    out = ex(batch)
+    gt = batch["depth"].clone()
+    gt[gt == 0] = 2.0
+    losses = {}
+    for name, d in (("gt", gt), ("near", gt * 0.85), ("far", gt * 1.15)):
+        for k in ("a", "b"):
+            out["image"][f"depth_{k}"] = d
+        losses[name] = ex.losses(out, batch)["loss_depth"].item()
+    assert losses["gt"] < 0.6 * min(losses["near"], losses["far"]), losses
