@@ -11,7 +11,6 @@ from datamodules.augment import Augment
 from datamodules.bop import BOPDataset, collate_bop
 from datamodules.registry import ObjectRegistry
 from datamodules.roll import mask_bbox, roll_matrices, roll_motion, roll_pose, rolled_bbox
-from dgecn.geometry import backproject
 from dgecn.losses import photometric_loss
 
 ROLL_ONLY = dict(color_prob=0.0, blur_prob=0.0, noise_prob=0.0, bg_prob=0.0, roll_prob=1.0, roll_deg=30.0)
