@@ -107,9 +107,12 @@ def test_a_rolled_view_is_the_view_of_a_rolled_camera(root):
                 # the crop's keypoint targets: the keypoints projected with K_crop and this pose
                 kp = inst["kp3d"].numpy().astype(np.float64) @ R.T + t
                 assert np.allclose(_project(inst["K_crop"].numpy().astype(np.float64), kp), inst["kp2d"].numpy(), atol=1e-3)
-                if item is b:
+                if item is b:  # the box is the rolled mask's: inside the image, around the object's pixels
                     x, y, w, h = inst["bbox"].tolist()
-                    assert x >= 0 and y >= 0 and x + w <= K[0, 2] * 2 + 1 and w > 0 and h > 0
+                    H, W = item["rgb"].shape[1:]
+                    assert 0 <= x and 0 <= y and 0 < w and 0 < h and x + w <= W and y + h <= H
+                    if sum(int(i["obj_id"]) == obj for i in item["instances"]) == 1:  # its pixels are this instance's
+                        assert (x <= us.min()) and (us.max() < x + w) and (y <= vs.min()) and (vs.max() < y + h)
                     checked += 1
     assert checked >= 3
 
