@@ -9,10 +9,14 @@ import torch
 
 from dgecn.benchmarks.keypoint_hypotheses import (
     METHODS,
+    TTA_METHODS,
     _keypoints_of,
+    jitter_rois,
+    jitter_spread,
     keypoint_aggregates,
     keypoint_errors,
     main,
+    pool_hypotheses,
     reprojection_residual,
     solve_keypoints,
 )
@@ -112,6 +116,65 @@ def test_dense_hypotheses_are_refused():
         _keypoints_of(corr, "dgecn.extractors.GDRNetExtractor")
     same = Correspondences(**{**corr.__dict__, "x3d": x3d[:, :, :1].expand(1, 2, 3, 3).contiguous()})
     assert torch.equal(_keypoints_of(same, "dgecn"), x3d[:, :, 0])
+
+
+def test_jitter_rois_stays_within_its_amplitude():
+    rois = {"roi_center": torch.tensor([[100.0, 80.0], [30.0, 40.0]]), "roi_scale": torch.tensor([60.0, 120.0]), "obj_id": torch.tensor([1, 5])}
+    same = jitter_rois(rois, 0.0, torch.Generator().manual_seed(0))
+    assert torch.equal(same["roi_center"], rois["roi_center"]) and torch.equal(same["roi_scale"], rois["roi_scale"])
+    g = torch.Generator().manual_seed(0)
+    draws = [jitter_rois(rois, 0.2, g) for _ in range(50)]
+    shift = torch.stack([(d["roi_center"] - rois["roi_center"]) / rois["roi_scale"][:, None] for d in draws])
+    ratio = torch.stack([d["roi_scale"] / rois["roi_scale"] for d in draws])
+    assert shift.abs().max() <= 0.2 + 1e-6 and shift.abs().max() > 0.15  # the whole range is drawn
+    assert ((ratio >= 0.8 - 1e-6) & (ratio <= 1.2 + 1e-6)).all() and ratio.std() > 0.05
+    assert draws[0]["obj_id"] is rois["obj_id"]
+    with pytest.raises(ValueError, match="--jitter-amp"):
+        jitter_rois(rois, 1.0, g)
+
+
+def test_pool_hypotheses_keeps_the_heaviest_valid_ones_with_their_points():
+    """Two readings of one instance, two keypoints of two hypotheses: per keypoint the two
+    heaviest valid ones of the four, each with its own 3D point and feature; the first reading's RoI."""
+    def reading(x, w, v, centre):
+        x2d = torch.tensor(x).reshape(1, 2, 2, 1).expand(1, 2, 2, 2).clone()
+        return Correspondences(x2d=x2d, x3d=x2d.new_zeros(1, 2, 2, 3) + x2d[..., :1], weight=torch.tensor(w).reshape(1, 2, 2),
+                               valid=torch.tensor(v).reshape(1, 2, 2), K=torch.eye(3)[None], roi_center=torch.tensor([centre]),
+                               roi_scale=torch.tensor([50.0]), obj_id=torch.tensor([2]), feat=x2d[..., :1].expand(1, 2, 2, 6).clone())
+    a = reading([1.0, 2.0, 3.0, 4.0], [0.1, 0.5, 0.9, 0.2], [True, True, True, True], [10.0, 10.0])
+    b = reading([5.0, 6.0, 7.0, 8.0], [0.3, 0.99, 0.8, 0.4], [True, False, True, True], [12.0, 9.0])
+    p = pool_hypotheses([a, b])
+    assert p.x2d.shape == a.x2d.shape
+    # keypoint 0: 0.5 (x 2) and 0.3 (x 5); b's 0.99 is invalid. keypoint 1: 0.9 (x 3) and 0.8 (x 7)
+    assert p.x2d[0, 0, :, 0].tolist() == [2.0, 5.0] and p.x2d[0, 1, :, 0].tolist() == [3.0, 7.0]
+    assert p.weight[0].flatten().tolist() == pytest.approx([0.5, 0.3, 0.9, 0.8]) and p.valid.all()
+    assert torch.equal(p.x3d[..., 0], p.x2d[..., 0]) and torch.equal(p.feat[..., 3], p.x2d[..., 0])
+    assert torch.equal(p.roi_center, a.roi_center)
+    one = pool_hypotheses([a])  # one reading: its own hypotheses, heaviest first
+    assert torch.equal(one.x2d.sort(2).values, a.x2d.sort(2).values) and (one.weight[..., :-1] >= one.weight[..., 1:]).all()
+
+
+def test_jitter_spread_is_the_rms_over_the_readings():
+    cents = torch.tensor([[[[0.0, 0.0], [1.0, 1.0]]], [[[2.0, 0.0], [1.0, 1.0]]]])  # (J=2, N=1, G=2, 2)
+    assert jitter_spread(cents).tolist() == pytest.approx([(1.0 + 0.0) / 2])
+    cents[1, 0, 1] = NAN  # a reading without the keypoint: the others' spread
+    assert jitter_spread(cents).tolist() == pytest.approx([0.5])
+
+
+def test_main_with_jitter_adds_the_averaged_readings(root, tmp_path):
+    """At amplitude 0 every reading is the RoI itself: the averaged centroid is the centroid (its
+    rotation scores the same), the readings' spread is 0; jittered, the readings differ."""
+    overrides = [f"data.root={root}", *SMALL_OVERRIDES, "extractor.mask_threshold=0"]
+    ckpt = _untrained_checkpoint(overrides, tmp_path / "untrained.ckpt")
+    r = main(["--ckpt", ckpt, "--batches", "1", "--jitter", "2", "--jitter-amp", "0", *overrides])
+    assert set(r["rotation"]) == set(METHODS) | set(TTA_METHODS) and r["jitter"] == {"readings": 2, "amp": 0.0}
+    px = r["pixels"]["all"]
+    assert px["jitter_spread"] == pytest.approx(0.0, abs=1e-4) and px["tta_centroid"] == pytest.approx(px["centroid"], rel=1e-5)
+    assert r["rotation"]["tta_centroid"]["ad_0.1d_rot"] == pytest.approx(r["rotation"]["centroid"]["ad_0.1d_rot"])
+    moved = main(["--ckpt", ckpt, "--batches", "1", "--jitter", "2", "--jitter-amp", "0.2", *overrides])
+    assert moved["pixels"]["all"]["jitter_spread"] > 0.1
+    with pytest.raises(SystemExit):
+        main(["--ckpt", ckpt, "--jitter", "-1", *overrides])
 
 
 def test_main_scores_every_method_on_the_split(root, tmp_path):

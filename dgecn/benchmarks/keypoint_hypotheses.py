@@ -2,7 +2,7 @@
 non-learned PnP on the same keypoint hypotheses and against the best hypothesis per keypoint.
 
     python -m dgecn.benchmarks.keypoint_hypotheses --ckpt CKPT [--split test|val] [--batches N]
-        [--json PATH] [overrides ...]
+        [--jitter J [--jitter-amp A]] [--json PATH] [overrides ...]
 
 On the split's GT RoIs (the datamodule's boxes, so that detection is not part of it), each
 instance's correspondences are turned into a rotation five ways, and each is scored as
@@ -30,11 +30,21 @@ poses), which its rotation score (ADD-S, the symmetries) forgives.
 
 For extractors whose hypotheses are keypoints (every hypothesis of a group has the group's 3D
 point: ``extractor=dgecn|segdriven|pvnet``); dense extractors (``gdrnet``) are refused.
+
+Would test-time augmentation help? With ``--jitter J`` each GT RoI is also read ``J`` more times,
+its centre shifted and its side scaled by up to ``--jitter-amp`` of the side (the training's
+dynamic zoom-in, ``jitter_rois``), and two more rotations are scored: ``tta_centroid`` (EPnP + LM
+on each keypoint's centroid averaged over the ``J + 1`` readings) and ``tta_head`` (the head on
+the ``M`` highest-weighted of all the readings' hypotheses, ``pool_hypotheses``). The pixels gain
+``jitter_spread``: the RMS distance of a keypoint's centroids over the readings to their mean.
+Beside a centroid error many times larger, the network's belief does not depend on the crop, and
+averaging crops cannot remove it.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -51,10 +61,13 @@ from ..pnp.base import PoseEstimate
 from ..pnp.ransac_epnp import checked_pose
 from .common import build_model, compose_train, configure_program, write_json
 
-__all__ = ["METHODS", "keypoint_aggregates", "keypoint_errors", "reprojection_residual", "solve_keypoints", "main"]
+__all__ = ["METHODS", "TTA_METHODS", "jitter_rois", "keypoint_aggregates", "keypoint_errors", "pool_hypotheses", "reprojection_residual",
+           "solve_keypoints", "main"]
 
 #: the rotations compared, in the order printed
 METHODS = ("head", "top1", "centroid", "oracle", "gt")
+#: ... and with ``--jitter``
+TTA_METHODS = ("tta_centroid", "tta_head")
 
 
 def _hypothesis_weights(weight: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
@@ -108,6 +121,49 @@ def keypoint_errors(x2d: torch.Tensor, weight: torch.Tensor, valid: torch.Tensor
     sq = torch.where(v.any(-1), sq, torch.full_like(sq, float("nan")))
     out["spread"] = sq.sqrt().nanmean(-1)
     return out
+
+
+def jitter_rois(rois: Mapping[str, torch.Tensor], amp: float, generator: torch.Generator) -> dict[str, torch.Tensor]:
+    """The RoIs with each centre shifted by ``U(-amp, amp) x side`` per axis and each side scaled
+    by ``1 + U(-amp, amp)`` (the dynamic zoom-in of training); every other entry as given.
+
+    Args:
+        rois: ``roi_center (n, 2)`` and ``roi_scale (n,)`` pixels, plus any other keys;
+        amp: in [0, 1); generator: the draws' source.
+    """
+    if not 0.0 <= amp < 1.0:
+        raise ValueError(f"--jitter-amp must be in [0, 1), got {amp}")
+    c, s = rois["roi_center"], rois["roi_scale"]
+    u = torch.rand(s.shape[0], 3, generator=generator).to(s) * 2 - 1
+    return {**rois, "roi_center": c + amp * u[:, :2] * s[:, None], "roi_scale": s * (1 + amp * u[:, 2])}
+
+
+def pool_hypotheses(readings: Sequence[Correspondences]) -> Correspondences:
+    """One ``Correspondences`` from several readings of the same instances: per keypoint the ``M``
+    valid hypotheses of the highest weight among all of theirs (``M`` of the first reading), with
+    their 3D points and features; the first reading's RoI, intrinsics and dense form.
+
+    Args:
+        readings: ``Correspondences`` of the same ``N`` instances and ``G`` groups, ``x2d`` in the
+            same image (e.g. the RoI and jittered copies of it).
+    """
+    first = readings[0]
+    M = first.x2d.shape[2]
+    cat = lambda name: torch.cat([getattr(r, name) for r in readings], 2)  # noqa: E731 - (N, G, J*M, ...)
+    valid = cat("valid")
+    idx = cat("weight").masked_fill(~valid.bool(), -math.inf).topk(M, dim=2).indices  # (N, G, M)
+    take = lambda t: torch.gather(t, 2, idx.reshape(*idx.shape, *([1] * (t.dim() - 3))).expand(*idx.shape, *t.shape[3:]))  # noqa: E731
+    pooled = {name: take(cat(name)) for name in ("x2d", "x3d", "weight", "valid")}
+    if first.feat is not None:
+        pooled["feat"] = take(cat("feat"))
+    return dataclasses.replace(first, **pooled, inlier=None)
+
+
+def jitter_spread(centroids: torch.Tensor) -> torch.Tensor:
+    """``(N,)`` pixels: per keypoint the RMS distance of its centroids over the readings
+    ``centroids (J, N, G, 2)`` to their mean, averaged over the keypoints (NaN ones left out)."""
+    mean = centroids.nanmean(0)
+    return (centroids - mean).pow(2).sum(-1).nanmean(0).sqrt().nanmean(-1)
 
 
 def solve_keypoints(x3d: torch.Tensor, x2d: torch.Tensor, K: torch.Tensor) -> PoseEstimate:
@@ -171,11 +227,17 @@ def main(argv: Sequence[str] | None = None) -> dict:
     p.add_argument("--ckpt", required=True, help="a train.py run's checkpoint of an image extractor with keypoints")
     p.add_argument("--split", choices=("test", "val"), default="test", help="the split whose GT RoIs are read (default test)")
     p.add_argument("--batches", type=int, default=0, help="at most this many batches (default 0: the whole split)")
+    p.add_argument("--jitter", type=int, default=0, help="read each RoI this many more times, jittered, and score the averaged readings (default 0)")
+    p.add_argument("--jitter-amp", type=float, default=0.1, help="the jitter's largest shift and scale change, a fraction of the RoI side (default 0.1)")
     p.add_argument("--json", type=Path, help="write every figure here")
     p.add_argument("overrides", nargs="*", help="Hydra overrides as the run was trained, e.g. profile=cpu_long data.synth.test_scenes=10")
     a = p.parse_args(argv)
     if a.batches < 0:
         p.error("--batches must be >= 0")
+    if a.jitter < 0:
+        p.error("--jitter must be >= 0")
+    if not 0.0 <= a.jitter_amp < 1.0:
+        p.error("--jitter-amp must be in [0, 1)")
     overrides = ["model=dgecn", *a.overrides]
     if a.split == "val":  # the val split read as a test split, every instance a target
         overrides += ["data.test_split=val", "data.targets=null"]
@@ -183,8 +245,11 @@ def main(argv: Sequence[str] | None = None) -> dict:
     dm, model = build_model(cfg, "test", a.ckpt)
     model.eval()
     ex, name = model.extractor, str(cfg.extractor._target_)
-    metrics = {m: PoseMetrics(dm.objects, bop19=False) for m in METHODS}
-    pixels: dict[str, list[torch.Tensor]] = {k: [] for k in ("top1", "centroid", "oracle", "spread", "centroid_residual")}
+    methods = METHODS + (TTA_METHODS if a.jitter else ())
+    metrics = {m: PoseMetrics(dm.objects, bop19=False) for m in methods}
+    pixel_keys = ("top1", "centroid", "oracle", "spread", "centroid_residual") + (("tta_centroid", "jitter_spread") if a.jitter else ())
+    pixels: dict[str, list[torch.Tensor]] = {k: [] for k in pixel_keys}
+    generator = torch.Generator().manual_seed(0)
     obj_ids: list[torch.Tensor] = []
     M = 0
     with torch.no_grad():
@@ -199,6 +264,17 @@ def main(argv: Sequence[str] | None = None) -> dict:
             gt2d = project(transform(kp, R_gt, t_gt), K)
             points = keypoint_aggregates(corr.x2d, corr.weight, corr.valid, gt2d)
             est = {"head": model.head(corr)} | {m: solve_keypoints(kp, points[m], K) for m in METHODS[1:]}
+            if a.jitter:  # the same image outputs, the RoIs read again jittered
+                readings = [corr]
+                for _ in range(a.jitter):
+                    rois = jitter_rois(out["rois"], a.jitter_amp, generator)
+                    readings.append(ex.correspondences({**out, "rois": rois, "roi": ex.forward_rois(batch, out["image"], rois)}, batch))
+                cents = torch.stack([keypoint_aggregates(r.x2d, r.weight, r.valid, gt2d)["centroid"] for r in readings])
+                points["tta_centroid"] = cents.nanmean(0)
+                est["tta_centroid"] = solve_keypoints(kp, points["tta_centroid"], K)
+                est["tta_head"] = model.head(pool_hypotheses(readings))
+                pixels["tta_centroid"].append((points["tta_centroid"] - gt2d).norm(dim=-1).nanmean(-1))
+                pixels["jitter_spread"].append(jitter_spread(cents))
             for m, e in est.items():
                 metrics[m].update(corr.obj_id, e.R, e.t, R_gt, t_gt, K, e.valid)
             for k, v in keypoint_errors(corr.x2d, corr.weight, corr.valid, points).items():
@@ -214,7 +290,8 @@ def main(argv: Sequence[str] | None = None) -> dict:
     result = {
         "checkpoint": a.ckpt, "split": a.split, "instances": int(obj.numel()), "hypotheses_per_keypoint": M, "overrides": list(a.overrides),
         "without_hypotheses": int(torch.isnan(px["top1"]).sum()),
-        "rotation": {m: _summary(metrics[m]) for m in METHODS},
+        "jitter": {"readings": a.jitter, "amp": a.jitter_amp},
+        "rotation": {m: _summary(metrics[m]) for m in methods},
         "pixels": {"all": pix(torch.ones_like(obj, dtype=torch.bool)), "per_object": {str(o): pix(obj == o) for o in obj.unique().tolist()}},
     }
     names = {o: getattr(dm.objects[o], "name", str(o)) or str(o) for o in dm.objects}
@@ -223,15 +300,19 @@ def main(argv: Sequence[str] | None = None) -> dict:
     print("rotation alone, ADD(-S)@0.1d % (median error, deg):")
     cols = ["mean", *[str(o) for o in sorted(dm.objects)]]
     print(f"{'':10s}" + "".join(f"{(c if c == 'mean' else names[int(c)]):>16s}" for c in cols))
-    for m in METHODS:
+    for m in methods:
         r = result["rotation"][m]
         cells = [(r["ad_0.1d_rot"], r["re_median_deg"])] + [(r["per_object"][c]["ad_0.1d_rot"], r["per_object"][c]["re_median_deg"])
                                                             if c in r["per_object"] else (float("nan"), float("nan")) for c in cols[1:]]
         print(f"{m:10s}" + "".join(f"{x:8.1f} ({y:5.1f})" for x, y in cells))
     print(f"keypoint image error, px (mean): top1 / centroid / oracle / cloud spread (spread / sqrt({M}): the centroid's noise) / "
           "the centroids' residual to the pose solved from them")
+    if a.jitter:
+        print(f"  ... then, over the RoI and {a.jitter} jittered readings (up to {a.jitter_amp:g} of its side): the averaged centroid's "
+              "error / the centroids' spread over the readings")
     for key, v in [("all", result["pixels"]["all"]), *[(names[int(o)], d) for o, d in result["pixels"]["per_object"].items()]]:
-        print(f"  {key:10s} {v['top1']:6.1f} {v['centroid']:6.1f} {v['oracle']:6.1f} {v['spread']:6.1f} {v['centroid_residual']:6.1f}")
+        line = f"  {key:10s} {v['top1']:6.1f} {v['centroid']:6.1f} {v['oracle']:6.1f} {v['spread']:6.1f} {v['centroid_residual']:6.1f}"
+        print(line + (f"   {v['tta_centroid']:6.1f} {v['jitter_spread']:6.1f}" if a.jitter else ""))
     write_json(a.json, result)
     return result
 
