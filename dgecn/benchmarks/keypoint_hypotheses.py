@@ -37,8 +37,8 @@ dynamic zoom-in, ``jitter_rois``), and two more rotations are scored: ``tta_cent
 on each keypoint's centroid averaged over the ``J + 1`` readings) and ``tta_head`` (the head on
 the ``M`` highest-weighted of all the readings' hypotheses, ``pool_hypotheses``). The pixels gain
 ``jitter_spread``: the RMS distance of a keypoint's centroids over the readings to their mean.
-Beside a centroid error many times larger, the network's belief does not depend on the crop, and
-averaging crops cannot remove it.
+A spread many times smaller than the centroids' error is a belief that does not depend on the
+crop, which averaging crops cannot remove.
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ from ..pnp.base import PoseEstimate
 from ..pnp.ransac_epnp import checked_pose
 from .common import build_model, compose_train, configure_program, write_json
 
-__all__ = ["METHODS", "TTA_METHODS", "jitter_rois", "keypoint_aggregates", "keypoint_errors", "pool_hypotheses", "reprojection_residual",
-           "solve_keypoints", "main"]
+__all__ = ["METHODS", "TTA_METHODS", "jitter_rois", "jitter_spread", "keypoint_aggregates", "keypoint_errors", "pool_hypotheses",
+           "reprojection_residual", "solve_keypoints", "main"]
 
 #: the rotations compared, in the order printed
 METHODS = ("head", "top1", "centroid", "oracle", "gt")
