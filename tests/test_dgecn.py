@@ -2,6 +2,7 @@
 the extractor's correspondences and the composite module."""
 
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -13,6 +14,7 @@ from datamodules.crops import crop_affine, crop_image
 from dgecn.extractors import DGECNExtractor
 from dgecn.geometry import crop_rois, roi_cell_to_image, roi_intrinsics
 from dgecn.losses import (
+    confidence_loss,
     focal_loss,
     keypoint_error_vs_centre,
     keypoint_loss,
@@ -156,6 +158,32 @@ def test_keypoint_loss_is_the_mean_hypothesis_distance_over_the_mask():
     kp[0, 0, 0, 0] = torch.tensor([3.0, 4.0])  # 5 from the GT (0, 0)
     mask = torch.tensor([[[True, False], [False, False]]])
     assert keypoint_loss(kp, torch.zeros(1, 2, 2), mask).item() == pytest.approx((5.0 + 0.0) / 2)
+
+
+def test_confidence_loss_targets_exp_of_the_error_over_the_scale_in_the_mask():
+    kp = torch.zeros(1, 1, 2, 2, 2)
+    kp[0, 0, 0, 0] = torch.tensor([3.0, 4.0])  # 5 cells from the GT (0, 0); the cell (0, 1) is exact
+    mask = torch.tensor([[[True, True], [False, False]]])
+    conf = torch.full((1, 1, 2, 2), 0.5)
+    for scale in (1.0, 4.0):
+        want = (abs(0.5 - math.exp(-5.0 / scale)) + abs(0.5 - 1.0)) / 2
+        assert confidence_loss(conf, kp, torch.zeros(1, 1, 2), mask, scale).item() == pytest.approx(want)
+    # the target is detached: the confidence term does not move the offsets
+    kp.requires_grad_(True)
+    confidence_loss(conf.requires_grad_(True), kp, torch.zeros(1, 1, 2), mask, 4.0).backward()
+    assert kp.grad is None or not kp.grad.any()
+
+
+def test_the_confidence_scale_is_dgecns_own_and_segdriven_keeps_exp_of_the_error():
+    """``extractor.conf_scale``: DGECN's default target is exp(-error / 4 cells); SegDriven's
+    config keeps the original's exp(-error), whatever DGECN's default is."""
+    from hydra import compose, initialize_config_dir
+
+    conf = str(Path(__file__).resolve().parents[1] / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        dgecn = compose("train", overrides=["paths.output_dir=unused"])
+        segdriven = compose("train", overrides=["extractor=segdriven", "paths.output_dir=unused"])
+    assert dgecn.extractor.conf_scale == 4.0 and segdriven.extractor.conf_scale == 1.0
 
 
 def test_keypoint_error_vs_centre_is_0_when_exact_and_1_for_the_pose_blind_answer():

@@ -52,11 +52,13 @@ depth_channels: 32
 coords: true              # the cells' RoI coordinates as 2 more channels of the correspondence head
 class_aware: true         # one output slice per object, picked by the RoI's obj_id (GDR-Net's class-aware heads)
 fuse_channels: 64
-conf_scale: 1.0           # confidence target exp(-error / conf_scale), grid cells
+conf_scale: 4.0           # confidence target exp(-error / conf_scale), grid cells (ours; the paper gives none). At 1 (SegDriven's exp(-error))
+                          # the hypotheses' ~5-cell errors at 576 steps make nearly every target exp(-5) = 0.007; python train.py at 4
+                          # against 1, the same seeds: 24.6 / 26.4 / 23.9 % against 21.0 / 23.2 / 21.9 (seeds 1 / 42 / 3), at 8 21.5 % (seed 42)
 seg_gamma: 2.0            # focal loss
 min_area: 4               # smallest instance, stride-4 cells
 pad_scale: ${oc.select:data.pad_scale,1.5}
 mask_threshold: 0.5
 symmetry_aware: false     # true: keypoint targets of symmetric objects from their canonical equivalent pose (closest to the
-                          # camera frame). Off by default: on synth it lowered ADD(-S)@0.1d in both runs measured (default 9.2 -> 6.0 %,
-                          # the then profile=cpu_long (64 scenes x 10) 16.7 -> 4.2 %; the brick's depth), while AR rose 8.2 -> 9.0 % and REP@5px 0.8 -> 6.1 % (docs/dgecn_synth_measurements.md)
+                          # camera frame), so a flipped brick or a turned cone has one target. Off: python train.py 20.5 % (seed 42,
+                          # rotation alone 45.6 %, the asymmetric objects' not faster), inside the default's spread (docs/dgecn_synth_measurements.md)

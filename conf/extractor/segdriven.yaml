@@ -7,4 +7,5 @@ defaults:
 
 _target_: dgecn.extractors.SegDrivenExtractor
 use_depth: false
+conf_scale: 1.0           # SegDriven's confidence target exp(-error), grid cells (DGECN's default is 4)
 keypoints: bbox           # bbox (the original's 8 box corners + the centre) | fps (DGECN's FPS keypoints + the centre)
