@@ -15,5 +15,6 @@ trainer:
   max_epochs: 12
 extractor:
   roi_features: crop     # the tables were measured with zoom-in crops (the default is align since)
+  conf_scale: 1.0        # ... and with the confidence target exp(-error) (DGECN's default is exp(-error / 4) since 2026-12-24)
 model:
   pose_from_step: 60
