@@ -176,17 +176,15 @@ def test_confidence_loss_targets_exp_of_the_error_over_the_scale_in_the_mask():
 
 def test_the_confidence_scale_is_dgecns_own_and_segdriven_keeps_exp_of_the_error():
     """``extractor.conf_scale``: DGECN's default target is exp(-error / 4 cells); SegDriven's
-    config keeps the original's exp(-error), whatever DGECN's default is, and so do the CPU
-    tables' sizes (``profile=cpu`` on synth), measured before the default changed."""
+    config keeps the original's exp(-error), whatever DGECN's default is (the CPU tables' sizes
+    keep it too: ``test_profiles_size_each_data_set``)."""
     from hydra import compose, initialize_config_dir
 
     conf = str(Path(__file__).resolve().parents[1] / "conf")
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
         dgecn = compose("train", overrides=["paths.output_dir=unused"])
         segdriven = compose("train", overrides=["extractor=segdriven", "paths.output_dir=unused"])
-        tables = compose("train", overrides=["profile=cpu", "paths.output_dir=unused"])
     assert dgecn.extractor.conf_scale == 4.0 and segdriven.extractor.conf_scale == 1.0
-    assert tables.extractor.conf_scale == 1.0  # the CPU tables' sizes: they were measured at 1
 
 
 def test_keypoint_error_vs_centre_is_0_when_exact_and_1_for_the_pose_blind_answer():

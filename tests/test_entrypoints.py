@@ -535,7 +535,8 @@ def test_profiles_size_each_data_set(profile, data):
         elif data == "synth":  # Table 1's first stage on synth: 12 epochs, L_p from step 60, on the 16 version-1 scenes it was measured on
             assert (cfg.trainer.max_epochs, cfg.model.pose_from_step) == (12, 60)
             assert (cfg.data.synth.scenes, cfg.data.synth.version) == (16, 1) and (base.data.synth.scenes, base.data.synth.version) == (96, 2)
-            assert OmegaConf.to_container(cfg.extractor, resolve=True) == {**OmegaConf.to_container(base.extractor, resolve=True), "roi_features": "crop"}  # the tables were measured with zoom-in crops
+            assert OmegaConf.to_container(cfg.extractor, resolve=True) == {**OmegaConf.to_container(base.extractor, resolve=True), "roi_features": "crop",
+                                                                           "conf_scale": 1.0}  # the tables were measured with zoom-in crops and exp(-error)
         else:  # the defaults are the CPU sizes
             assert cfg == base
     elif profile == "cpu_long":  # no cpu_long sizing for the sphere: the defaults
