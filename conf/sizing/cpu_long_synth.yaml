@@ -18,6 +18,7 @@
 # Distinct views beat repeats at equal steps (64 x 10 against 128 x 5: 11.7 against 19.6 %), but not past 384 scenes:
 # 768 scenes for the same 1152 steps (data.synth.scenes=768 trainer.max_epochs=2 +trainer.max_steps=1152; 60.5 min
 # on 2026-12-21's host) scored 35.9 / 40.0 % (the checkpoint val picked / the last).
+# Every run above was at extractor.conf_scale=1 (the default before 2026-12-24; this profile now inherits 4).
 data:
   synth:
     scenes: 384
