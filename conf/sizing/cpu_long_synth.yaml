@@ -18,12 +18,13 @@
 # Distinct views beat repeats at equal steps (64 x 10 against 128 x 5: 11.7 against 19.6 %), but not past 384 scenes:
 # 768 scenes for the same 1152 steps (data.synth.scenes=768 trainer.max_epochs=2 +trainer.max_steps=1152; 60.5 min
 # on 2026-12-21's host) scored 35.9 / 40.0 % (the checkpoint val picked / the last).
-# Every run above was at extractor.conf_scale=1 (the default before 2026-12-24; this profile now inherits 4).
 data:
   synth:
     scenes: 384
 extractor:
   roi_features: crop       # align (the 30-min default) scored 35.0 % here at 4 epochs (1536 steps, 82 min): its rotation falls behind
+  conf_scale: 1.0          # every run above; 4 (the 30-min default's) scored 28.6 % here at seed 3
+                           # against 32.3 % at 1 (rotation alone 59.0 against 63.0 %; 2026-12-24)
 trainer:
   max_epochs: 3             # 4 (1536 steps, 78 min) scored 37.5 % on the same 341: more steps stop paying; the DRN depth limits
   val_check_interval: 0.5   # twice an epoch (a fraction, so other sizes keep working: 192 steps here)
