@@ -5,7 +5,7 @@ defaults:
   - backbone: efficientnet_lite0   # extractor/backbone=efficientnet_lite0|efficientnet_lite1|efficientnet_lite2|resnet: ImageNet-pretrained Lite0 (its weights are in
                                    # a PyPI wheel, a core dependency): python train.py scored 8.3 % ADD(-S)@0.1d on synth in 25 min (pnp.translation=lsq),
                                    # the from-scratch ResNet-18 at width 0.5 2.9 % in 20 min on the same test split (docs/dgecn_synth_measurements.md).
-                                   # Lite2 (the extra .[lite]) at today's default: 18.2 / 22.3 % (seeds 42 / 1) against Lite0's 23.2 / 21.0 on the same host, a step 1.03 x.
+                                   # Lite2 (the extra .[lite]) at the default of 2026-12-24 (conf_scale 1): 18.2 / 22.3 % (seeds 42 / 1) against Lite0's 23.2 / 21.0 on the same host, a step 1.03 x.
   - _self_
 
 _target_: dgecn.extractors.DGECNExtractor
