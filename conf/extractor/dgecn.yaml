@@ -55,6 +55,7 @@ fuse_channels: 64
 conf_scale: 4.0           # confidence target exp(-error / conf_scale), grid cells (ours; the paper gives none). At 1 (SegDriven's exp(-error))
                           # the hypotheses' ~5-cell errors at 576 steps make nearly every target exp(-5) = 0.007; python train.py at 4
                           # against 1, the same seeds: 24.6 / 26.4 / 23.9 % against 21.0 / 23.2 / 21.9 (seeds 1 / 42 / 3), at 8 21.5 % (seed 42)
+                          # profile=cpu|cpu_long on synth keep 1 (conf/sizing/: measured at 1; at cpu_long 4 scored 28.6 % against 32.3 %)
 seg_gamma: 2.0            # focal loss
 min_area: 4               # smallest instance, stride-4 cells
 pad_scale: ${oc.select:data.pad_scale,1.5}
