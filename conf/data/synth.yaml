@@ -10,9 +10,9 @@ dataset: synth
 root: null
 cache_dir: ${paths.data_dir}
 synth:                    # SynthParams (datamodules/synth/generate.py); ~90 s on 2 CPU cores with EGL
-  scenes: 96              # train_pbr scenes (768 images): python train.py's 6 epochs of them fit in 30 min (distinct views beat repeats)
+  scenes: 96              # train_pbr scenes (768 images): python train.py's 6 epochs of them fit in 30 min (docs/dgecn_defaults.md)
   test_scenes: 3
-  val_scenes: 10          # the val split, read at val_image_stride 2 (40 images, ~170 instances; docs/dgecn_synth_measurements.md)
+  val_scenes: 10          # the val split, read at val_image_stride 2 (40 images, ~170 instances; docs/dgecn_defaults.md)
   views: 8                # static-scene camera views (neighbour views for the photometric loss) ...
   clip_views: 2           # ... in short camera paths of this many views, 4-8 deg apart: each view has a close neighbour
   width: 320
@@ -23,8 +23,7 @@ synth:                    # SynthParams (datamodules/synth/generate.py); ~90 s o
   version: 2              # scene seeds: 2 = (seed, split, scene): the test/val scenes are the same whatever `scenes` is; 1 = the old (seed, index over the splits), for runs measured before
 train_splits: [train_pbr]
 val_split: val             # its own scenes (synth.val_scenes): model selection never sees the test split
-val_image_stride: 2        # one view of each camera path's pair (the pair's views are 4-8 deg apart). On 7 checkpoints the old val (2 scenes
-                           # x 8 views) read 11.7 points off their 341-instance test on average, 10 scenes x 4 views 4.3, 10 x 8 3.5
+val_image_stride: 2        # one view of each camera path's pair (the pair's views are 4-8 deg apart)
 test_split: test
 targets: test_targets_bop19.json
 keyframes: null
@@ -44,6 +43,6 @@ neighbour_order: pose      # the views least rotated from each view (random view
 min_visib_fract: 0.1
 xyz_maps: auto            # GDR-Net's xyz / region targets: auto (from the depth where the split has it, else rendered; none for a model that does not read them) | depth | render | off
 detections: null          # a BOP detections JSON for the test split (model.test_instances=file)
-batch_size: 8             # 4 (twice the steps in the same 30 min): rotation alone +4 points, the same score at two seeds; at profile=cpu_long the same keypoints (docs/dgecn_synth_measurements.md)
+batch_size: 8             # 4 (twice the steps in the same 30 min) did not pay (docs/dgecn_defaults.md)
 num_workers: 0
 seed: 0

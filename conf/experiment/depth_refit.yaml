@@ -1,19 +1,13 @@
 # @package _global_
 # Refit a trained DGECN's depth decoders (D_A, D_B) on GT depth, everything else frozen, and test
 # the whole network again. The paper's DRN learns its depth from the neighbour views alone; on
-# synth that depth is what holds the pose back (docs/dgecn_synth_measurements.md, 2026-12-18):
-# profile=cpu_long x 4 epochs scored 37.5 % ADD(-S)@0.1d, the same weights with the GT depth map
-# put in (model.test_depth=gt) 54.1 %, and a one-epoch refit (384 steps, ~9 min on 2 cores) 43.8 %.
-# The training split needs GT depth (synth and BOP's PBR images have it). It keeps the default
-# data=synth extractor=dgecn model=dgecn; the run's own options must match the trained run's
-# (here profile=cpu_long, which sized it; data=lmo data.root=... for an LM-O run):
+# synth that depth is what holds the pose back, and the refit with model.test_refine=icp (each pose
+# aligned by ICP with the refit DRN's points in its mask, in val and test) gives the best measured
+# figure from images (docs/dgecn_defaults.md). The training split needs GT depth (synth and BOP's
+# PBR images have it). It keeps the default data=synth extractor=dgecn model=dgecn; the run's own
+# options must match the trained run's (here profile=cpu_long, which sized it; data=lmo data.root=...
+# for an LM-O run):
 #   python train.py experiment=depth_refit profile=cpu_long refit_from=outputs/RUN/checkpoints/last.ckpt [model.test_refine=icp]
-# Two epochs with the objects' pixels at 10x (the defaults below, ~21 min on synth) bring the
-# objects' depth error to ~0.031 (val depth_abs_rel_obj); model.test_refine=icp (each pose aligned by
-# ICP with the refit DRN's points in its mask, in val and test) then gives the best measured figure
-# from images: three refits of a 70-min cpu_long run, 44.9 / 44.9 / 43.3 % -> 49.6 / 53.5 / 48.0 % (mean 50.4; the log);
-# on weaker runs (seed=3, 32.3 %: its rotation, which the refit leaves as it is, 63 % against 69) 41.7 -> 46.4 %;
-# (seed=4, 30.0 %, rotation 57 %) 30.0 -> 33.8 % (the checkpoint val kept; its last 35.6 -> 41.3 %).
 task_name: depth_refit
 refit_from: ???           # the trained DGECN run's checkpoint (its extractor and head)
 extractor:
@@ -41,5 +35,4 @@ model:
     roi_depth: 0.0
     xyz: 0.0
 trainer:
-  max_epochs: 2           # 768 steps on cpu_long's 384 scenes; on the first cpu_long run's weights (object_weight 1) 1 epoch
-                          # scored 43.8 %, 2 epochs 45.3 %
+  max_epochs: 2           # 768 steps on cpu_long's 384 scenes (~21 min on synth)

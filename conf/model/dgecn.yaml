@@ -1,5 +1,5 @@
 # DGECN end to end: L = l1 L_d + l2 L_s + l3 L_k + l4 L_p (paper eq. 3).
-# The paper gives no lambda values. Ours: L_s (focal, ~0.1-1) and L_d (photometric, ~0.1-0.3)
+# The paper gives no lambda values (ours, docs/dgecn_defaults.md): L_s (focal, ~0.1-1) and L_d (photometric, ~0.1-0.3)
 # at 1; L_k is a distance in grid cells (~1-20), at 0.1 so it does not drown the others;
 # L_p in metres (~0.01-1) at 1, switched on after pose_from_step steps, when the hypotheses have
 # started to make sense (a head trained on noise at the start only slows the extractor down).
@@ -19,28 +19,23 @@ test_instances: pred      # pred (segmentation) | gt (isolates the pose stage) |
 test_depth: pred          # pred (the DRN) | gt: val/test read the GT depth map where known (the pose a perfect depth net would give)
 test_refine: none         # none | depth | icp (ours, not the paper's; off by default, the paper's method): at val/test
                           # depth: move each pose along its ray until the model rendered at it meets the hypotheses' 3D points in depth
-                          # (dgecn/pnp/depth_refine.py). With exact depth (test_depth=gt, RGB-D) +2.8..+6.0 points on three 576-step
-                          # checkpoints, +8.9 on a profile=cpu_long one (49.8 -> 58.7 %); with the DRN's it does not help (18.75 -> 20.2 % on one; the head's regressed offset also corrects
-                          # the DRN's bias).
-                          # icp: align the model with the RoI's dense depth points inside its predicted mask (dgecn/pnp/icp_refine.py).
-                          # With the DRN's depth it pays where that depth is good on the objects: two depth refits of a profile=cpu_long run
-                          # 44.9 -> 49.6 / 53.5 % (341 test instances), its unrefit checkpoint 40.4 -> 41.6 %, a 576-step one 24.6 -> 25.0 %;
-                          # with the GT depth map (RGB-D) the refit 64.7 % (docs/dgecn_synth_measurements.md)
+                          # (dgecn/pnp/depth_refine.py; pays with exact depth, model.test_depth=gt);
+                          # icp: align the model with the RoI's dense depth points inside its predicted mask (dgecn/pnp/icp_refine.py;
+                          # pays where the DRN's depth is good on the objects, e.g. after experiment=depth_refit). Figures: docs/dgecn_defaults.md
 depth_refine:             # test_refine=depth
   iterations: 3           # converged by 3 on synth (5 gave the same)
   cells_per_diameter: 16  # z-buffer cells across the object's projected diameter
   points: 2000            # model points rendered per object (stride subsample of models_eval)
-icp_refine:               # test_refine=icp; chosen on the synth val split (three checkpoints, docs/dgecn_synth_measurements.md)
-  iterations: 20          # point-to-point ICP steps at most (10: about the same)
-  points: 500             # model points each observed point looks for its nearest in (stride subsample of models_eval; 1500: the same on val)
-  max_points: 256         # the RoI's observed points (of up to out_size^2 in the mask) that take part, evenly spread (all: the same on val)
-  trim: 1.0               # the fraction of the closest pairs each step fits (1 = all; 0.7-0.9 did no better on val)
+icp_refine:               # test_refine=icp; chosen on the synth val split (docs/dgecn_defaults.md)
+  iterations: 20          # point-to-point ICP steps at most
+  points: 500             # model points each observed point looks for its nearest in (stride subsample of models_eval)
+  max_points: 256         # the RoI's observed points (of up to out_size^2 in the mask) that take part, evenly spread
+  trim: 1.0               # the fraction of the closest pairs each step fits (1 = all)
   starts: 1               # ICP from the pose and starts-1 turns of it by start_angle, the result that fits the surface best (RMS) kept,
-                          # then gated by accept_ratio. With the DRN's depth no gain on val (a refit's checkpoint: 43.4 / 43.6 / 43.1 %
-                          # at 1 / 13 / 25 starts); with the GT depth map (RGB-D) 59.5 -> 61.4 % at 13 (the log, 2026-12-23)
+                          # then gated by accept_ratio
   start_angle: 0.5        # radians (0.5 = 29 deg: the heads' median rotation error on synth is ~20 deg)
-  accept_ratio: 0.5       # keep ICP's pose only where its RMS point-to-model distance is below this x the head's pose's: without the
-                          # gate ICP drifts where the DRN's object shape is poor (val: -1.8 points on an unrefit cpu_long checkpoint, +0.6 with it)
+  accept_ratio: 0.5       # keep ICP's pose only where its RMS point-to-model distance is below this x the head's pose's (without the
+                          # gate ICP drifts where the DRN's object shape is poor)
 loss_num_points: 500
 init_from:                 # parts from other runs' checkpoints (e.g. a depth_stage / corr_stage run's last.ckpt)
   depth: null              # the backbone + depth net
