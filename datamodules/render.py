@@ -218,16 +218,17 @@ class EGLRenderer(Renderer):
         self._mgl = moderngl
         self.ctx = moderngl.create_standalone_context(backend="egl")
         self.prog = self.ctx.program(vertex_shader=_VERT, fragment_shader=_FRAG)
-        self._fbo_size: tuple[int, int] | None = None
+        self._fbos: dict[tuple[int, int], object] = {}  # one framebuffer per image size, kept (a GL object is not freed by Python's GC)
 
     def _framebuffer(self, W: int, H: int):
-        if self._fbo_size != (W, H):
-            self.color = self.ctx.texture((W, H), 4, dtype="f4")
-            self.geom = self.ctx.texture((W, H), 4, dtype="f4")
-            self.depth_rb = self.ctx.depth_renderbuffer((W, H))
-            self.fbo = self.ctx.framebuffer(color_attachments=[self.color, self.geom], depth_attachment=self.depth_rb)
-            self._fbo_size = (W, H)
-        return self.fbo
+        """The framebuffer of a ``W x H`` image, made on the first render of that size and kept:
+        callers alternate sizes (the synth generator's images and its silhouettes on a canvas 3x
+        as large), and remaking one per switch without releasing the last leaked ~30 MB each."""
+        if (W, H) not in self._fbos:
+            color = self.ctx.texture((W, H), 4, dtype="f4")
+            geom = self.ctx.texture((W, H), 4, dtype="f4")
+            self._fbos[(W, H)] = self.ctx.framebuffer(color_attachments=[color, geom], depth_attachment=self.ctx.depth_renderbuffer((W, H)))
+        return self._fbos[(W, H)]
 
     def render(self, meshes, poses, K, size):
         _check_call(meshes, poses, K, size)

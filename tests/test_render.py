@@ -67,6 +67,24 @@ def test_egl_and_numpy_renderers_agree():
     assert np.abs(a.rgb[same] - n.rgb[same]).max() < 1e-3
 
 
+def test_egl_renderer_alternating_sizes_keeps_one_framebuffer_each_and_renders_the_same():
+    """The synth generator alternates the image's size and a canvas 3x as large: each size's
+    framebuffer is made once (remade per switch, the old one leaked ~30 MB a time), and a size
+    rendered again gives what it gave the first time, the centre of the large canvas the image."""
+    egl = _egl_or_skip()
+    meshes, poses, K = scene()
+    K_big = K.copy()
+    K_big[:2, 2] += (320, 240)
+    first = egl.render(meshes, poses, K, (320, 240))
+    for _ in range(3):
+        big = egl.render(meshes, poses, K_big, (960, 720))
+        again = egl.render(meshes, poses, K, (320, 240))
+    assert len(egl._fbos) == 2
+    assert (again.inst == first.inst).all() and np.array_equal(again.depth, first.depth)
+    assert (big.inst[240:480, 320:640] == first.inst).all()
+    assert (big.inst[:240] < 0).all() and (big.inst[480:] < 0).all()  # the objects lie inside the image
+
+
 def test_full_masks_are_unoccluded_and_contain_the_visible_ones():
     meshes, poses, K = scene()
     r = NumpyRenderer()
