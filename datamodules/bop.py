@@ -153,7 +153,8 @@ class BOPDataset(Dataset):
                 + ("" if scene_ids is None else f" in scenes {sorted(keep)}")
             )
         if self.skipped_instances:
-            log.info("%s %s: skipped %d instances with no visible pixels", self.root.name, list(splits), self.skipped_instances)
+            log.info("%s %s: skipped %d instances with no visible pixels or visible below min_visib_fract %.2f", self.root.name, list(splits),
+                     self.skipped_instances, self.min_visib_fract)
         if self.unknown_objects:
             log.info("%s: instances of objects %s outside the registry are ignored", self.root.name, sorted(self.unknown_objects))
         self._renderer = None

@@ -83,21 +83,83 @@ def test_depth_in_visible_masks_lies_on_the_model_surface(root):
     assert checked >= 6
 
 
+def _touches_border(mask: np.ndarray) -> bool:
+    return bool(mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any())
+
+
 def test_masks_match_scene_gt_info(root):
-  fracts = []
-  for sc in scan_split(root, "test") + scan_split(root, "train_pbr"):
-    for im_id, infos in sc.info.items():
-        for gt_id, inf in enumerate(infos):
-            full = cv2.imread(str(sc.path / "mask" / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
-            vis = cv2.imread(str(sc.path / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
-            assert inf["px_count_all"] == full.sum() and inf["px_count_visib"] == vis.sum()
-            assert (vis <= full).all()
-            assert inf["visib_fract"] == pytest.approx(vis.sum() / max(full.sum(), 1))
-            if vis.any():
-                ys, xs = np.nonzero(vis)
-                assert list(inf["bbox_visib"]) == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
-            fracts.append(inf["visib_fract"])
-  assert min(fracts) < 0.9  # objects occlude each other
+    """BOP's calc_gt_info: ``px_count_all`` and ``bbox_obj`` are of the whole silhouette, the part
+    outside the image included, so ``visib_fract`` falls with truncation."""
+    fracts, truncated = [], 0
+    for sc in scan_split(root, "test") + scan_split(root, "train_pbr") + scan_split(root, "val"):
+        for im_id, infos in sc.info.items():
+            for gt_id, inf in enumerate(infos):
+                full = cv2.imread(str(sc.path / "mask" / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+                vis = cv2.imread(str(sc.path / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"), cv2.IMREAD_GRAYSCALE) > 127
+                assert inf["px_count_visib"] == vis.sum() and (vis <= full).all()
+                if full.any() and not _touches_border(full):  # inside the image: nothing cut off
+                    assert inf["px_count_all"] == full.sum()
+                else:
+                    assert inf["px_count_all"] >= full.sum()
+                    truncated += inf["px_count_all"] > full.sum()
+                assert inf["visib_fract"] == pytest.approx(vis.sum() / max(inf["px_count_all"], 1))
+                if vis.any():
+                    ys, xs = np.nonzero(vis)
+                    assert list(inf["bbox_visib"]) == [xs.min(), ys.min(), xs.max() - xs.min() + 1, ys.max() - ys.min() + 1]
+                    x, y, w, h = inf["bbox_obj"]
+                    ys, xs = np.nonzero(full)
+                    assert x <= xs.min() and y <= ys.min() and x + w >= xs.max() + 1 and y + h >= ys.max() + 1
+                else:
+                    assert list(inf["bbox_obj"]) == [-1, -1, -1, -1]  # BOP's: no box for an unseen instance
+                fracts.append(inf["visib_fract"])
+    assert min(fracts) < 0.9  # objects occlude each other
+    assert truncated > 0  # and the image's border cuts some
+
+
+def test_bbox_obj_is_the_projected_model_s_box_beyond_the_image(root):
+    """An independent check of the whole silhouette: its box is that of the model's projected
+    vertices (a mesh's silhouette has its extremes at vertices), within a few pixels, wherever the
+    box lies, outside the image included (a canvas offset gone wrong moves it by the image's size)."""
+    info = bop_io.load_models_info(root / "models_eval" / "models_info.json")
+    meshes = {i: bop_io.load_model(root / "models_eval" / f"obj_{i:06d}.ply") for i in info}
+    outside = 0
+    for sc in scan_split(root, "test") + scan_split(root, "train_pbr") + scan_split(root, "val"):
+        for im_id, infos in sc.info.items():
+            K = sc.camera[im_id]["K"]
+            for g, inf in zip(sc.gt[im_id], infos):
+                if inf["px_count_visib"] == 0:
+                    continue
+                X = meshes[g["obj_id"]].vertices @ g["R"].T + g["t"]
+                uv = X[:, :2] / X[:, 2:] * [K[0, 0], K[1, 1]] + K[:2, 2]
+                x, y, w, h = inf["bbox_obj"]
+                lo, hi = uv.min(0), uv.max(0) + 1
+                assert (np.array([x, y]) >= lo - 1).all() and (np.array([x + w, y + h]) <= hi + 1).all()  # pixel centres inside the projection
+                np.testing.assert_allclose([x, y, x + w, y + h], [*lo, *hi], atol=3.0)  # a sharp tip may miss a pixel centre or two
+                outside += x < 0 or y < 0 or x + w > TINY_SYNTH.width or y + h > TINY_SYNTH.height
+    assert outside > 0
+
+
+def test_gt_info_in_image_counts_the_pixels_inside_the_image_only(root, tmp_path):
+    """``gt_info="in_image"`` (the data before 2026-12-25): the same images and masks, the counts
+    and boxes of the silhouette's part inside the image."""
+    from dataclasses import replace
+
+    old_params = replace(TINY_SYNTH, gt_info="in_image")
+    full_root, old_root = root, generate(tmp_path / "old", old_params)
+    assert TINY_SYNTH.key() != old_params.key()  # two caches, never one for the other
+    changed = 0
+    for split in ("train_pbr", "test", "val"):
+        for a, b in zip(scan_split(full_root, split), scan_split(old_root, split)):
+            for im_id, infos in b.info.items():
+                for gt_id, (inf_old, inf_full) in enumerate(zip(infos, a.info[im_id])):
+                    name = f"{im_id:06d}_{gt_id:06d}.png"
+                    full = cv2.imread(str(b.path / "mask" / name), cv2.IMREAD_GRAYSCALE) > 127
+                    assert (full == (cv2.imread(str(a.path / "mask" / name), cv2.IMREAD_GRAYSCALE) > 127)).all()
+                    assert inf_old["px_count_all"] == full.sum() and inf_old["px_count_visib"] == inf_full["px_count_visib"]
+                    changed += inf_old["px_count_all"] != inf_full["px_count_all"]
+    assert changed > 0
+    with pytest.raises(ValueError, match="gt_info"):
+        SynthParams(gt_info="visible")
 
 
 def test_test_targets_list_the_visible_instances(root):

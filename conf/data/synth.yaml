@@ -21,6 +21,7 @@ synth:                    # SynthParams (datamodules/synth/generate.py); ~90 s o
   num_objects: 5          # drill, bracket, brick (discrete sym.), cone (continuous sym.), mug
   seed: 0
   version: 2              # scene seeds: 2 = (seed, split, scene): the test/val scenes are the same whatever `scenes` is; 1 = the old (seed, index over the splits), for runs measured before
+  gt_info: full           # scene_gt_info of a truncated object: full = its whole silhouette (BOP's calc_gt_info: visib_fract falls with truncation); in_image = the pixels inside the image (the data before 2026-12-25, for runs measured on it)
 train_splits: [train_pbr]
 val_split: val             # its own scenes (synth.val_scenes): model selection never sees the test split
 val_image_stride: 2        # one view of each camera path's pair (the pair's views are 4-8 deg apart)

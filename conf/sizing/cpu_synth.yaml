@@ -9,6 +9,7 @@ data:
   synth:                 # the 16 scenes (128 images) of version 1 the tables were measured on
     scenes: 16
     version: 1
+    gt_info: in_image    # ... and their scene_gt_info as generated then (inside the image only)
     val_scenes: 2        # ... and their val: 2 scenes, every view (a cell validates every epoch)
   val_image_stride: 1
 trainer:

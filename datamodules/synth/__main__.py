@@ -7,7 +7,7 @@ import time
 
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from .generate import SynthParams, generate
+from .generate import GT_INFO_MODES, SynthParams, generate
 
 
 def main(argv=None) -> None:
@@ -25,8 +25,10 @@ def main(argv=None) -> None:
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--version", type=int, default=d.version, choices=(1, 2),
                    help=f"scene seeding: 2 = (seed, split, scene), the test/val scenes independent of --scenes; 1 = (seed, index across the splits) (default {d.version})")
+    p.add_argument("--gt-info", default=d.gt_info, choices=GT_INFO_MODES,
+                   help=f"scene_gt_info of a truncated object: full = its whole silhouette (BOP's), in_image = its pixels inside the image (default {d.gt_info})")
     a = p.parse_args(argv)
-    params = SynthParams(scenes=a.scenes, test_scenes=a.test_scenes, val_scenes=a.val_scenes, views=a.views, clip_views=a.clip_views, width=a.size[0], height=a.size[1], focal=a.focal, num_objects=a.objects, seed=a.seed, version=a.version)
+    params = SynthParams(scenes=a.scenes, test_scenes=a.test_scenes, val_scenes=a.val_scenes, views=a.views, clip_views=a.clip_views, width=a.size[0], height=a.size[1], focal=a.focal, num_objects=a.objects, seed=a.seed, version=a.version, gt_info=a.gt_info)
     t0 = time.time()
     with Progress(TextColumn("rendering scenes"), BarColumn(), TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn()) as bar:
         task = bar.add_task("scenes", total=params.scenes + params.test_scenes + params.val_scenes)

@@ -35,9 +35,16 @@ from .objects import SynthObject, make_objects, models_info_entry
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SynthParams", "SPLIT_CODES", "scene_seed", "generate", "dataset_dir", "ensure_dataset", "look_at", "DEPTH_SCALE"]
+__all__ = ["SynthParams", "GT_INFO_MODES", "SPLIT_CODES", "silhouettes", "scene_seed", "generate", "dataset_dir", "ensure_dataset", "look_at", "DEPTH_SCALE"]
 
 DEPTH_SCALE = 0.1  # mm per stored depth unit (max 6.5 m)
+#: ``SynthParams.gt_info``: ``"full"`` counts an object's whole silhouette, the part outside the
+#: image included, as BOP's ``calc_gt_info.py`` does (rendered on a canvas 3x the image's, the
+#: image in its middle), so ``visib_fract`` falls with truncation and ``bbox_obj`` may leave the
+#: image; ``"in_image"`` counts the pixels inside the image only (the generator before
+#: 2026-12-25): an object with one pixel in the frame was "fully visible", passed
+#: ``min_visib_fract``, and its RoI of a pixel or two put its keypoints hundreds of RoI widths away.
+GT_INFO_MODES = ("full", "in_image")
 COMPLETE = ".complete"
 
 
@@ -59,6 +66,7 @@ class SynthParams:
     seed: int = 0
     min_visib_fract: float = 0.1  # test targets: instances at least this visible
     version: int = 2  # the generator's scene seeding (scene_seed): 2 per split, 1 (the old) numbers the scenes across the splits
+    gt_info: str = "full"  # scene_gt_info's px_count_all / bbox_obj / visib_fract: "full" silhouette (BOP's), "in_image" (before 2026-12-25)
 
     def __post_init__(self) -> None:
         for k in ("scenes", "views", "clip_views", "width", "height"):
@@ -69,6 +77,8 @@ class SynthParams:
                 raise ValueError(f"synth {k} must be >= 0, got {getattr(self, k)}")
         if self.version not in (1, 2):
             raise ValueError(f"synth version must be 1 or 2 (the generator's scene seeding), got {self.version}")
+        if self.gt_info not in GT_INFO_MODES:
+            raise ValueError(f"synth gt_info must be one of {GT_INFO_MODES} (how scene_gt_info counts a truncated object), got {self.gt_info!r}")
 
     def key(self) -> str:
         return hashlib.sha1(json.dumps(asdict(self), sort_keys=True).encode()).hexdigest()[:10]
@@ -153,6 +163,41 @@ def _bbox(mask: np.ndarray) -> list[int]:
     return [int(xs.min()), int(ys.min()), int(xs.max() - xs.min() + 1), int(ys.max() - ys.min() + 1)]
 
 
+def silhouettes(renderer: Renderer, meshes: list[Mesh], poses: list[tuple[np.ndarray, np.ndarray]], K: np.ndarray, size: tuple[int, int], mode: str) -> tuple[np.ndarray, list[int], list[list[int]]]:
+    """Each instance's unoccluded silhouette and the two figures ``scene_gt_info`` takes from it.
+
+    Args:
+        meshes, poses: the instances (model-to-camera ``R (3, 3)``, ``t (3,)`` metres); K: ``(3, 3)``;
+        size: ``(W, H)`` pixels; mode: ``GT_INFO_MODES``.
+
+    Returns:
+        ``full (n, H, W)`` bool (the ``mask/`` images: the silhouette inside the image),
+        ``px_count_all`` (n,) and ``bbox_obj`` (n,) ``[x, y, w, h]`` pixels of the silhouette,
+        with ``mode="full"`` the whole of it (``x, y`` may be negative, ``x + w`` past the image),
+        with ``"in_image"`` its part inside the image.
+
+    With ``"full"`` only a silhouette that touches the image's border or misses the image can
+    be cut by it (a connected mesh projects to a connected silhouette): those instances alone
+    are rendered again on a canvas 3x the image's, the image in its middle, as BOP's
+    ``calc_gt_info.py`` renders every instance.
+    """
+    W, H = size
+    full = full_masks(renderer, meshes, poses, K, (W, H))
+    counts, boxes = [int(m.sum()) for m in full], [_bbox(m) for m in full]
+    if mode == "in_image":
+        return full, counts, boxes
+    K_big = np.asarray(K, dtype=np.float64).copy()
+    K_big[0, 2] += W
+    K_big[1, 2] += H
+    for i, (m, mesh, pose) in enumerate(zip(full, meshes, poses)):
+        if m.any() and not (m[0].any() or m[-1].any() or m[:, 0].any() or m[:, -1].any()):
+            continue
+        big = full_masks(renderer, [mesh], [pose], K_big, (3 * W, 3 * H))[0]
+        x, y, w, h = _bbox(big)
+        counts[i], boxes[i] = int(big.sum()), ([x - W, y - H, w, h] if w > 0 else [-1, -1, -1, -1])
+    return full, counts, boxes
+
+
 def _background(rng: np.random.Generator, W: int, H: int) -> np.ndarray:
     """Random smooth colour noise for the pixels no mesh covers."""
     small = rng.uniform(0, 1, (max(H // 16, 2), max(W // 16, 2), 3)).astype(np.float32)
@@ -199,17 +244,17 @@ def render_scene(
         cv2.imwrite(str(out_dir / "rgb" / f"{im_id:06d}.png"), cv2.cvtColor(np.rint(rgb * 255).astype(np.uint8), cv2.COLOR_RGB2BGR))
         depth_units = np.rint(out.depth * 1000.0 / DEPTH_SCALE)
         cv2.imwrite(str(out_dir / "depth" / f"{im_id:06d}.png"), np.clip(depth_units, 0, 65535).astype(np.uint16))
-        full = full_masks(renderer, meshes, poses, K, (W, H))
+        full, counts_all, boxes_obj = silhouettes(renderer, meshes, poses, K, (W, H), params.gt_info)
         gts, infos = [], []
         for gt_id, (obj, (R, t)) in enumerate(zip(scene_objs, poses)):
             visib = out.inst == gt_id
             cv2.imwrite(str(out_dir / "mask" / f"{im_id:06d}_{gt_id:06d}.png"), full[gt_id].astype(np.uint8) * 255)
             cv2.imwrite(str(out_dir / "mask_visib" / f"{im_id:06d}_{gt_id:06d}.png"), visib.astype(np.uint8) * 255)
-            n_all, n_vis = int(full[gt_id].sum()), int(visib.sum())
+            n_all, n_vis = counts_all[gt_id], int(visib.sum())
             gts.append({"obj_id": obj.obj_id, "R": R, "t": t})
             infos.append(
                 {
-                    "bbox_obj": _bbox(full[gt_id]),
+                    "bbox_obj": boxes_obj[gt_id] if n_vis or params.gt_info == "in_image" else [-1, -1, -1, -1],  # BOP's: none when unseen
                     "bbox_visib": _bbox(visib),
                     "px_count_all": n_all,
                     "px_count_valid": int((full[gt_id] & (depth_units > 0)).sum()),
