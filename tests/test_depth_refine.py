@@ -158,16 +158,20 @@ def visible_gt_points(dm, batch: dict, size: int = 400):
 def test_on_the_synth_views_gt_depth_brings_a_shifted_pose_back(dm, batch):
     """The real models and the rendered GT depth of each instance's visible pixels: a GT pose
     moved 5 % along its ray comes back to within 1.5 mm of the GT depth (median over the
-    instances seen on 50 pixels or more; each within 3 mm); one seen on fewer than 5 stays."""
+    instances seen on 50 pixels or more; each within 3 mm); one seen on fewer than 5 stays (the
+    data's ``min_visib_fract`` leaves no such sliver: instance 0 again, on 3 of its pixels)."""
     targets, points, diameter, obs, valid = visible_gt_points(dm, batch)
-    seen, hidden = valid.sum(1) >= 50, valid.sum(1) < 5
-    assert seen.sum() >= 4 and hidden.any()
+    seen = valid.sum(1) >= 50
+    assert seen.sum() >= 4
     t0 = targets.t * 1.05
     t, ok = refine_depth_along_ray(targets.R, t0, points, diameter, targets.K, obs, valid, 3, 16)
     err0, err = (t0 - targets.t)[:, 2].abs(), (t - targets.t)[:, 2].abs()
     assert ok[seen].all() and (err0 > 0.02).all()
     assert err[seen].median() < 1.5e-3 and (err[seen] < 3e-3).all()
-    assert not ok[hidden].any() and torch.equal(t[hidden], t0[hidden])
+    few = valid[:1].clone()
+    few[:, 3:] = False
+    t_few, ok_few = refine_depth_along_ray(targets.R[:1], t0[:1], points[:1], diameter[:1], targets.K[:1], obs[:1], few, 3, 16)
+    assert ok[0] and not ok_few.any() and torch.equal(t_few, t0[:1])
 
 
 def estimates_without_and_with(dm, batch: dict, test_refine: str, **kw):

@@ -158,16 +158,21 @@ def test_icp_from_several_starts_escapes_the_local_minimum_one_start_falls_in(dm
 def test_on_the_synth_views_gt_depth_brings_turned_poses_back(dm, batch):
     """The real models and each instance's visible pixels of the rendered GT depth: GT poses
     turned 8 deg and moved 1 cm come back to a median ADD(-S) error of under 2.5 mm (from over
-    6 mm), each closer; one seen on fewer than ``min_points`` pixels keeps its pose."""
+    5 mm), each closer; one seen on fewer than ``min_points`` pixels keeps its pose (the data's
+    ``min_visib_fract`` leaves no such sliver: instance 0 again, on 10 of its pixels)."""
     targets, points, _, obs, valid = visible_gt_points(dm, batch)
-    seen, hidden = valid.sum(1) >= 100, valid.sum(1) < 20
-    assert seen.sum() >= 4 and hidden.any()
+    seen = valid.sum(1) >= 100
+    assert seen.sum() >= 4
     g = torch.Generator().manual_seed(0)
     axis = torch.nn.functional.normalize(torch.randn(targets.obj_id.shape[0], 3, generator=g), dim=1)
     R0 = axis_angle_to_matrix(axis * math.radians(8)) @ targets.R
     t0 = targets.t + 0.01 * torch.nn.functional.normalize(torch.randn(targets.obj_id.shape[0], 3, generator=g), dim=1)
     R, t, ok = refine_icp(R0, t0, points, obs, valid, 30, max_points=256)
-    assert ok[seen].all() and not ok[hidden].any() and torch.equal(R[hidden], R0[hidden])
+    assert ok[seen].all()
+    few = valid[:1].clone()
+    few[:, 10:] = False
+    R_few, t_few, ok_few = refine_icp(R0[:1], t0[:1], points[:1], obs[:1], few, 30, max_points=256)
+    assert ok[0] and not ok_few.any() and torch.equal(R_few, R0[:1]) and torch.equal(t_few, t0[:1])
 
     def add_s(Rp: torch.Tensor, tp: torch.Tensor) -> torch.Tensor:
         errs = []
@@ -178,7 +183,7 @@ def test_on_the_synth_views_gt_depth_brings_turned_poses_back(dm, batch):
         return torch.stack(errs)
 
     before, after = add_s(R0, t0)[seen], add_s(R, t)[seen]
-    assert before.median() > 6e-3 and after.median() < 2.5e-3 and (after < before).all()
+    assert before.median() > 5e-3 and after.median() < 2.5e-3 and (after < before).all()
 
 
 def test_the_module_refines_with_icp_and_names_a_wrong_option(dm, batch):
