@@ -9,7 +9,7 @@ _target_: datamodules.bop.BOPDataModule
 dataset: synth
 root: null
 cache_dir: ${paths.data_dir}
-synth:                    # SynthParams (datamodules/synth/generate.py); ~90 s on 2 CPU cores with EGL
+synth:                    # SynthParams (datamodules/synth/generate.py); ~100 s on 2 CPU cores with EGL (105 s for 113 scenes, 2026-12-25)
   scenes: 96              # train_pbr scenes (768 images): python train.py's 6 epochs of them fit in 30 min (docs/dgecn_defaults.md)
   test_scenes: 3
   val_scenes: 10          # the val split, read at val_image_stride 2 (40 images, ~170 instances; docs/dgecn_defaults.md)
