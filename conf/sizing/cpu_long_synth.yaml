@@ -1,8 +1,8 @@
 # @package _global_
 # profile=cpu_long on the built-in synth data: 384 training scenes (3072 images; generated once,
-# ~3-5 min) and 3 epochs of them (1152 steps, 65-95 min on 2 AMD EPYC cores with Lite0), validated
+# ~3-5 min) and 3 epochs of them (1152 steps, 45-95 min on 2 AMD EPYC cores with Lite0, by host), validated
 # every 192 steps. Its runs and why these sizes: docs/dgecn_defaults.md (README's summary: 30.0-40.4 %
-# ADD(-S)@0.1d over five runs; with experiment=depth_refit and model.test_refine=icp 33.8-53.5 %).
+# ADD(-S)@0.1d over seven runs, two of them on the corrected data; with experiment=depth_refit and model.test_refine=icp 33.8-53.5 %).
 data:
   synth:
     scenes: 384
