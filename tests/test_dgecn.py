@@ -16,6 +16,9 @@ from dgecn.geometry import crop_rois, roi_cell_to_image, roi_intrinsics
 from dgecn.losses import (
     confidence_loss,
     focal_loss,
+    heatmap_keypoints,
+    heatmap_loss,
+    heatmap_targets,
     keypoint_error_vs_centre,
     keypoint_loss,
     photometric_loss,
@@ -201,6 +204,52 @@ def test_keypoint_error_vs_centre_is_0_when_exact_and_1_for_the_pose_blind_answe
 
 
 # -------------------------------------------------------------------- KFA
+def test_heatmap_targets_are_a_gaussian_at_the_keypoints_cell_clamped_into_the_grid():
+    kp = torch.tensor([[[2.0, 1.0], [40.0, -3.0]]])  # (1, G=2, 2): inside, and off the 8 x 8 grid
+    t = heatmap_targets(kp, 8, 1.0)
+    assert t.shape == (1, 2, 8, 8) and torch.allclose(t.flatten(2).sum(-1), torch.ones(1, 2))
+    assert divmod(int(t[0, 0].argmax()), 8) == (1, 2)  # row v = 1, column u = 2
+    assert divmod(int(t[0, 1].argmax()), 8) == (0, 7)  # the border cell nearest (40, -3)
+    assert t[0, 0, 1, 3] / t[0, 0, 1, 2] == pytest.approx(math.exp(-0.5), rel=1e-5)  # one cell off at sigma 1
+    wide = heatmap_targets(kp, 8, 2.0)
+    assert wide[0, 0, 1, 2] < t[0, 0, 1, 2]
+
+
+def test_heatmap_loss_is_0_at_the_target_and_grows_as_the_distribution_or_offsets_move():
+    R = 8
+    kp_gt = torch.tensor([[[2.3, 4.6]], [[5.0, 5.0]]])  # (n=2, G=1, 2)
+    u = torch.arange(R, dtype=torch.float32)
+    cells = torch.stack(torch.meshgrid(u, u, indexing="xy"), -1)  # (R, R, (u, v))
+    exact = kp_gt[:, :, None, None].expand(2, 1, R, R, 2)
+    logits = heatmap_targets(kp_gt, R, 1.5).log()
+    kl, off = heatmap_loss(logits, exact, kp_gt, 1.5)
+    assert kl.item() == pytest.approx(0.0, abs=1e-5) and off.item() == pytest.approx(0.0, abs=1e-6)
+    shifted = heatmap_targets(kp_gt + 2.0, R, 1.5).log()
+    assert heatmap_loss(shifted, exact, kp_gt, 1.5)[0] > 0.5
+    # the cells' own centres as the keypoints: the offset term is the target-weighted distance
+    kl_c, off_c = heatmap_loss(logits, cells.expand(2, 1, R, R, 2), kp_gt, 1.5)
+    want = (heatmap_targets(kp_gt, R, 1.5)[..., None] * 0 + (cells - kp_gt[:, :, None, None]).norm(dim=-1)[..., None]).squeeze(-1)
+    want = (heatmap_targets(kp_gt, R, 1.5) * want).flatten(1).sum(1).mean()
+    assert off_c.item() == pytest.approx(want.item(), rel=1e-5) and kl_c.item() == pytest.approx(0.0, abs=1e-5)
+    # an instance of weight 0 is not counted; none counted: 0 with gradients
+    bad = logits.clone()
+    bad[1] = 0.0
+    kl_w, _ = heatmap_loss(bad, exact, kp_gt, 1.5, weight=torch.tensor([1.0, 0.0]))
+    assert kl_w.item() == pytest.approx(0.0, abs=1e-5)
+    z = torch.zeros(2, 1, R, R, requires_grad=True)
+    kl0, _ = heatmap_loss(z, exact, kp_gt, 1.5, weight=torch.zeros(2))
+    kl0.backward()
+    assert kl0.item() == 0.0 and z.grad is not None
+
+
+def test_heatmap_keypoints_are_the_probability_weighted_cells_estimates():
+    prob = torch.zeros(1, 1, 4, 4)
+    prob[0, 0, 1, 2], prob[0, 0, 3, 0] = 0.75, 0.25
+    kp = torch.zeros(1, 1, 4, 4, 2)
+    kp[0, 0, 1, 2], kp[0, 0, 3, 0] = torch.tensor([2.2, 0.9]), torch.tensor([0.0, 3.0])
+    assert torch.allclose(heatmap_keypoints(prob, kp), torch.tensor([[[0.75 * 2.2, 0.75 * 0.9 + 0.25 * 3.0]]]))
+
+
 def test_kfa_depends_on_the_3d_neighbourhood_only():
     torch.manual_seed(0)
     kfa = KNNFeatureAggregation(k=4, channels=8, hidden=8).eval()
@@ -865,6 +914,88 @@ def test_perfect_keypoint_maps_give_the_gt_pose_through_the_whole_correspondence
     assert ok.sum() >= 2 and est.valid[ok].all()
     assert torch.allclose(est.t[ok], inst["t"][ok], atol=1e-3)
     assert torch.allclose(est.R[ok], inst["R"][ok], atol=1e-3)
+
+
+def test_heatmap_head_correspondences_losses_and_a_perfect_heatmap_give_the_gt_pose(dm, batch):
+    """``keypoint_head=heatmap``: the hypotheses are each keypoint's likeliest cells anywhere in
+    the RoI (an occluded keypoint's cell may be off the mask), weighed against the likeliest;
+    a heatmap peaked at the GT keypoints' cells with exact offsets gives the GT pose through
+    RANSAC-EPnP; off the predicted mask a hypothesis has no 3D point."""
+    from dgecn.geometry import project, transform
+
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "keypoint_head": "heatmap"})
+    out = ext(batch)
+    roi = out["roi"]
+    n, R = batch["inst_image"].numel(), ext.out_size
+    assert torch.allclose(roi["conf"].flatten(2).sum(-1), torch.ones(n, 9), atol=1e-5)
+    terms = ext.losses(out, batch)
+    assert set(terms) == {"loss_depth", "loss_seg", "loss_kp", "loss_kp_dist", "kp_vs_centre", "loss_kp_kl", "loss_kp_offset"}
+    assert all(torch.isfinite(v) for v in terms.values()) and terms["loss_kp"].item() == pytest.approx((terms["loss_kp_kl"] + terms["loss_kp_offset"]).item())
+    weighted = DGECNExtractor(dm.objects, **{**SMALL, "keypoint_head": "heatmap", "heatmap_weight": 10.0})
+    weighted.load_state_dict(ext.state_dict())
+    assert weighted.losses(weighted(batch), batch)["loss_kp"].item() == pytest.approx(10 * terms["loss_kp"].item(), rel=1e-4)
+    terms["loss_kp"].backward(retain_graph=True)
+    assert ext.corr_head[-1].weight.grad.abs().sum() > 0
+    corr = ext.correspondences(out, batch)
+    assert corr.x2d.shape == (n, 9, 16, 2) and corr.maps.shape == (n, 27, 16, 16)
+    assert (corr.weight <= 1 + 1e-6).all() and torch.allclose(corr.weight.amax(-1), torch.ones(n, 9))
+    assert ext.checkpoint_options()["extractor.keypoint_head"] == "heatmap"
+
+    ext.eval()
+    with torch.no_grad():
+        out = ext(batch)
+    roi, rois, inst = out["roi"], out["rois"], batch["inst"]
+    kp_gt = project(transform(ext.keypoints_of(rois["obj_id"]), inst["R"], inst["t"]), roi["K_out"])  # (n, G, 2) grid cells
+    vis = (batch["seg"][rois["image_index"]] == rois["obj_id"].view(-1, 1, 1)).float()[:, None]
+    mask = crop_rois(vis, torch.arange(n), rois["roi_center"], rois["roi_scale"], R, mode="nearest")[:, 0]
+    roi["kp_cells"] = kp_gt[:, :, None, None].expand(n, 9, R, R, 2).clone()
+    roi["conf"] = heatmap_targets(kp_gt, R, 1.0)
+    roi["mask_prob"] = mask
+    corr = ext.correspondences(out, batch)
+    seen = mask.flatten(1).any(1)
+    assert torch.equal(corr.valid.all(-1).all(-1), seen) and not corr.valid[~seen].any()
+    top = roi["conf"].flatten(2).topk(corr.num_hypotheses, dim=-1).indices  # (n, G, M) the cells the hypotheses came from
+    outside = torch.gather(mask.flatten(1)[:, None].expand(n, 9, R * R), 2, top) < 0.5
+    assert outside.any() and (~outside).any()
+    assert (corr.feat[..., :3][outside] == 0).all() and (corr.feat[..., 2][~outside & seen.view(n, 1, 1)] > 0).any()
+    est = RansacEPnP()(corr)
+    inside = ((kp_gt >= 0) & (kp_gt <= R - 1)).all(-1).all(-1)
+    ok = (mask.flatten(1).sum(1) >= 6) & inside
+    assert ok.sum() >= 2 and est.valid[ok].all()
+    assert torch.allclose(est.t[ok], inst["t"][ok], atol=1e-3)
+    assert torch.allclose(est.R[ok], inst["R"][ok], atol=1e-3)
+
+
+def test_heatmap_head_learns_a_fixed_batch(dm, batch):
+    """The cheapest learning check of ``keypoint_head=heatmap``: the keypoints' distance halves
+    on one batch, as the offsets' does (``test_extractor_learns_a_fixed_batch``)."""
+    torch.manual_seed(0)
+    ext = DGECNExtractor(dm.objects, **{**SMALL, "use_depth": False, "keypoint_head": "heatmap"})
+    opt = torch.optim.Adam(ext.parameters(), 3e-3)
+    first = None
+    for _ in range(60):  # the offsets' test halves in 40: the heatmap starts nearer (its uniform start is the RoI's centre)
+        terms = ext.losses(ext(batch), batch)
+        first = first or terms["loss_kp_dist"].item()
+        opt.zero_grad()
+        (terms["loss_seg"] + terms["loss_kp"]).backward()
+        opt.step()
+    assert terms["loss_kp_dist"].item() < 0.5 * first
+
+
+def test_keypoint_head_options_are_checked(dm):
+    from dgecn.extractors import PVNetExtractor, SegDrivenExtractor
+
+    objects = dm.objects
+    with pytest.raises(ValueError, match="keypoint_head must be offset|heatmap"):
+        DGECNExtractor(objects, **{**SMALL, "keypoint_head": "vectors"})
+    with pytest.raises(ValueError, match="heatmap_sigma must be > 0"):
+        DGECNExtractor(objects, **{**SMALL, "keypoint_head": "heatmap", "heatmap_sigma": 0.0})
+    with pytest.raises(ValueError, match="heatmap_weight must be > 0"):
+        DGECNExtractor(objects, **{**SMALL, "keypoint_head": "heatmap", "heatmap_weight": -1.0})
+    for cls in (SegDrivenExtractor, PVNetExtractor):
+        with pytest.raises(ValueError, match=f"{cls.__name__} keeps its original's representation"):
+            cls(objects, **{**SMALL, "use_depth": False, "keypoint_head": "heatmap"})
 
 
 def test_symmetric_keypoint_targets_do_not_depend_on_which_equivalent_pose_is_annotated(dm, batch):

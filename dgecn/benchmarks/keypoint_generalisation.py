@@ -75,7 +75,7 @@ def keypoint_ratios(extractor: nn.Module, batches: Sequence[dict], batch_stats: 
                 roi, rois = out["roi"], out["rois"]
                 mask = net.gt_mask_cells(batch, rois)
                 kp_gt = net.gt_keypoint_cells(batch, roi)
-                err, base = keypoint_error_sums(roi["kp_cells"], kp_gt, net.gt_centre_cells(batch, roi), mask)
+                err, base = keypoint_error_sums(net.keypoint_estimates(roi), kp_gt, net.gt_centre_cells(batch, roi), mask)
                 err_all.append(err)
                 base_all.append(base)
                 obj_all.append(rois["obj_id"])

@@ -37,6 +37,8 @@ from ..geometry import backproject, closest_symmetric_pose, crop_rois, project, 
 from ..losses import (
     confidence_loss,
     focal_loss,
+    heatmap_keypoints,
+    heatmap_loss,
     keypoint_error_vs_centre,
     keypoint_loss,
     photometric_loss,
@@ -99,7 +101,22 @@ class DGECNExtractor(nn.Module):
         class_aware: one output slice of the correspondence head per object, selected by the
             RoI's obj_id (predicted at test time), as GDR-Net's class-aware heads: each object's
             keypoints are a different layout, which one shared output must otherwise infer.
-        conf_scale: the confidence target's error scale, in grid cells.
+        conf_scale: the confidence target's error scale, in grid cells (``keypoint_head=offset``).
+        keypoint_head: how the correspondence head says where each keypoint is. ``offset`` (the
+            paper's, SegDriven's): every cell of the object votes with a 2D offset to the keypoint
+            and a confidence (target ``exp(-error / conf_scale)``); the hypotheses are the top-M
+            cells by confidence inside the predicted mask, each at its vote. ``heatmap`` (ours,
+            not the paper's; CenterNet / human-pose style): per keypoint a distribution over all
+            the RoI's cells (softmax; target a Gaussian of ``heatmap_sigma`` cells at the
+            keypoint's cell, KL) and per cell a sub-cell offset (the target-weighted distance to
+            the keypoint); the hypotheses are the top-M cells by probability, anywhere in the RoI
+            (an occluded keypoint projects off the visible mask), each at its cell + offset,
+            weighed by its probability over the keypoint's largest. Offsets average the votes,
+            a heatmap keeps the modes apart (a mug's handle left or right).
+        heatmap_sigma: ``keypoint_head=heatmap``'s target width, cells.
+        heatmap_weight: the heatmap's terms' weight inside ``loss_kp`` (KL in nats + the offsets'
+            distance in cells, ~1-5; with ``model.lambdas.kp`` 0.1, chosen for the offsets'
+            distance of ~1-20 cells, 10 weighs them 1), as PVNet's ``vector_weight``.
         seg_gamma: focal loss exponent; min_area: smallest instance (stride-4 cells);
         pad_scale: RoI side = pad_scale x the predicted box's longer side.
         mask_threshold: a cell belongs to the object when its class probability exceeds this.
@@ -144,6 +161,8 @@ class DGECNExtractor(nn.Module):
     #: ``xyz_aux`` is available (its head reads ``forward_rois``' fused features; the subclasses
     #: with their own ``forward_rois`` do not run it)
     supports_xyz_aux = True
+    #: ``keypoint_head=heatmap`` is available (the subclasses keep their originals' representation)
+    supports_keypoint_heatmap = True
 
     @property
     def gives_depth_points(self) -> bool:
@@ -189,6 +208,9 @@ class DGECNExtractor(nn.Module):
         roi_depth: str = "drn",
         roi_context: int = 0,
         xyz_aux: bool = False,
+        keypoint_head: str = "offset",
+        heatmap_sigma: float = 1.5,
+        heatmap_weight: float = 1.0,
     ) -> None:
         super().__init__()
         if roi_size != 4 * out_size:
@@ -209,6 +231,16 @@ class DGECNExtractor(nn.Module):
         if roi_depth != "drn" and not self.supports_roi_depth:
             raise ValueError(f"extractor.roi_depth={roi_depth} is DGECN's RoI depth head; {type(self).__name__} has no depth (roi_depth must be drn)")
         self.roi_depth = roi_depth
+        if keypoint_head not in ("offset", "heatmap"):
+            raise ValueError(f"extractor.keypoint_head must be offset|heatmap, got {keypoint_head!r}")
+        if keypoint_head != "offset" and not self.supports_keypoint_heatmap:
+            raise ValueError(f"extractor.keypoint_head={keypoint_head} is DGECN's option; {type(self).__name__} keeps its original's "
+                             "representation (keypoint_head must be offset)")
+        if not heatmap_sigma > 0:
+            raise ValueError(f"extractor.heatmap_sigma must be > 0 (cells), got {heatmap_sigma}")
+        if not heatmap_weight > 0:
+            raise ValueError(f"extractor.heatmap_weight must be > 0, got {heatmap_weight}")
+        self.keypoint_head, self.heatmap_sigma, self.heatmap_weight = keypoint_head, float(heatmap_sigma), float(heatmap_weight)
         if xyz_aux and not self.supports_xyz_aux:
             raise ValueError(f"extractor.xyz_aux=true is DGECN's auxiliary xyz head; {type(self).__name__} does not run it (xyz_aux must be false)")
         depth = dict(depth or {})
@@ -275,13 +307,13 @@ class DGECNExtractor(nn.Module):
             nn.init.zeros_(self.roi_depth_head[-1].bias)
 
     #: what a checkpoint written before an option was recorded means by it
-    legacy_checkpoint_options = {"extractor.roi_features": "crop"}
+    legacy_checkpoint_options = {"extractor.roi_features": "crop", "extractor.keypoint_head": "offset"}
 
     def checkpoint_options(self) -> dict[str, str]:
         """Options that change what the weights mean but not their shapes, recorded in every
         checkpoint (``parts``) so that loading one with another value is an error naming the
         option, not a silent mismatch."""
-        return {"extractor.roi_features": self.roi_features_from}
+        return {"extractor.roi_features": self.roi_features_from, "extractor.keypoint_head": self.keypoint_head}
 
     # ------------------------------------------------------------------ helpers
     def _normalise(self, rgb: torch.Tensor) -> torch.Tensor:
@@ -335,9 +367,22 @@ class DGECNExtractor(nn.Module):
         if self.xyz_head is not None:  # (n, 3, R, R) in [0, 1] of the object's bounding box
             out["xyz_norm"] = torch.sigmoid(self.class_slice(self.xyz_head(fused), rois))
         raw = self.head_outputs(fused, rois).view(n, self.num_groups, 3, R, R)
-        out["kp_cells"] = out["cells"] + raw[:, :, :2].permute(0, 1, 3, 4, 2) * self.out_size  # (n, G, R, R, 2) grid cells
-        out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
+        if self.keypoint_head == "heatmap":  # sub-cell offsets, and each keypoint's distribution over the cells
+            out["kp_cells"] = out["cells"] + raw[:, :, :2].permute(0, 1, 3, 4, 2)  # (n, G, R, R, 2) grid cells
+            out["heat_logits"] = raw[:, :, 2]  # (n, G, R, R)
+            out["conf"] = raw[:, :, 2].flatten(2).softmax(-1).view(n, self.num_groups, R, R)  # sums to 1 per keypoint
+        else:
+            out["kp_cells"] = out["cells"] + raw[:, :, :2].permute(0, 1, 3, 4, 2) * self.out_size  # (n, G, R, R, 2) grid cells
+            out["conf"] = torch.sigmoid(raw[:, :, 2])  # (n, G, R, R)
         return out
+
+    def keypoint_estimates(self, roi: dict) -> torch.Tensor:
+        """``(n, G, R, R, 2)`` grid cells: each cell's estimate of each keypoint, what L_k's
+        distance and the diagnostics measure. ``offset``: the cell's vote; ``heatmap``: the
+        heatmap's keypoint (``heatmap_keypoints``), the same at every cell."""
+        if self.keypoint_head == "heatmap":
+            return heatmap_keypoints(roi["conf"], roi["kp_cells"])[:, :, None, None].expand_as(roi["kp_cells"])
+        return roi["kp_cells"]
 
     def head_outputs(self, fused: torch.Tensor, rois: dict) -> torch.Tensor:
         """``corr_head`` on the fused features, the slice of each RoI's object when class-aware:
@@ -429,7 +474,9 @@ class DGECNExtractor(nn.Module):
     # ------------------------------------------------------------------ losses
     def losses(self, outputs: dict, batch: dict) -> dict[str, torch.Tensor]:
         """Unweighted terms ``loss_depth`` (with depth), ``loss_seg``, ``loss_roi_depth`` (with
-        ``roi_depth=refine``), ``loss_xyz`` (with ``xyz_aux``), ``loss_kp`` (L_k + the confidence term), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
+        ``roi_depth=refine``), ``loss_xyz`` (with ``xyz_aux``), ``loss_kp`` (L_k + the confidence term; with
+        ``keypoint_head=heatmap`` ``heatmap_weight`` x (KL + the offsets' term), each also logged alone,
+        detached, as ``loss_kp_kl`` and ``loss_kp_offset``), ``loss_kp_dist`` (L_k alone, grid cells) on the GT RoIs, and the
         diagnostics ``kp_vs_centre`` (``keypoint_error_vs_centre``: about 1 while the head only
         knows where the object is, not how it is turned) and, with ``xyz_aux``, ``xyz_vs_centre``
         (``xyz_error_vs_centre``, the same question of the xyz head)."""
@@ -443,10 +490,16 @@ class DGECNExtractor(nn.Module):
         # L_k on the cells of the object's visible mask (GT), in grid cells
         kp_gt = self.gt_keypoint_cells(batch, roi)
         mask = self.gt_mask_cells(batch, rois)
-        dist = keypoint_loss(roi["kp_cells"], kp_gt, mask)
+        est = self.keypoint_estimates(roi)
+        dist = keypoint_loss(est, kp_gt, mask)
         terms["loss_kp_dist"] = dist.detach()
-        terms["kp_vs_centre"] = keypoint_error_vs_centre(roi["kp_cells"].detach(), kp_gt, self.gt_centre_cells(batch, roi), mask)
-        terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
+        terms["kp_vs_centre"] = keypoint_error_vs_centre(est.detach(), kp_gt, self.gt_centre_cells(batch, roi), mask)
+        if self.keypoint_head == "heatmap":  # every RoI whose object is seen, all its cells
+            kl, off = heatmap_loss(roi["heat_logits"], roi["kp_cells"], kp_gt, self.heatmap_sigma, weight=mask.flatten(1).any(1))
+            terms["loss_kp_kl"], terms["loss_kp_offset"] = kl.detach(), off.detach()
+            terms["loss_kp"] = self.heatmap_weight * (kl + off)
+        else:
+            terms["loss_kp"] = dist + confidence_loss(roi["conf"], roi["kp_cells"], kp_gt, mask, self.conf_scale)
         if self.xyz_head is not None:
             xyz_t, xyz_mask = self.xyz_targets(batch, rois)
             terms["loss_xyz"] = xyz_loss(roi["xyz_norm"], xyz_t, xyz_mask)
@@ -481,8 +534,9 @@ class DGECNExtractor(nn.Module):
         if not mask.any():
             return {}
         kp_gt = self.gt_keypoint_cells(batch, roi)
-        out = {"loss_kp_dist": keypoint_loss(roi["kp_cells"], kp_gt, mask),
-               "kp_vs_centre": keypoint_error_vs_centre(roi["kp_cells"], kp_gt, self.gt_centre_cells(batch, roi), mask)}
+        est = self.keypoint_estimates(roi)
+        out = {"loss_kp_dist": keypoint_loss(est, kp_gt, mask),
+               "kp_vs_centre": keypoint_error_vs_centre(est, kp_gt, self.gt_centre_cells(batch, roi), mask)}
         if self.xyz_head is not None and bool(batch["inst"]["xyz"].abs().amax() > 0):  # a split without xyz maps: no xyz figures
             xyz_t, xyz_mask = self.xyz_targets(batch, rois)
             out |= {"loss_xyz": xyz_loss(roi["xyz_norm"], xyz_t, xyz_mask), "xyz_vs_centre": xyz_error_vs_centre(roi["xyz_norm"], xyz_t, xyz_mask)}
@@ -599,20 +653,30 @@ class DGECNExtractor(nn.Module):
 
     # ---------------------------------------------------------- correspondences
     def correspondences(self, outputs: dict, batch: dict) -> Correspondences:
-        """Top-``num_hypotheses`` cells per keypoint inside the predicted mask (differentiable in x2d)."""
+        """Top-``num_hypotheses`` cells per keypoint (differentiable in x2d): inside the predicted
+        mask by confidence (``keypoint_head=offset``), or anywhere in the RoI by probability
+        (``heatmap``; a cell off the predicted mask then has no 3D point in ``feat``, zeros, and
+        every hypothesis of an instance with a predicted mask is valid)."""
         roi, rois = outputs["roi"], outputs["rois"]
         n, G, R = roi["conf"].shape[0], self.num_groups, self.out_size
         M = min(self.num_hypotheses, R * R)
         inside = roi["mask_prob"] > self.mask_threshold  # (n, R, R)
-        score = (roi["conf"] * roi["mask_prob"][:, None]).masked_fill(~inside[:, None], -1.0).flatten(2)  # (n, G, RR)
+        if self.keypoint_head == "heatmap":
+            prob = roi["conf"].flatten(2)  # (n, G, RR)
+            score = prob / prob.amax(-1, keepdim=True).clamp_min(1e-12)  # the keypoint's likeliest cell = 1
+            seen = inside.flatten(1).any(1)  # (n,) an instance the segmentation does not see has no hypothesis
+        else:
+            score = (roi["conf"] * roi["mask_prob"][:, None]).masked_fill(~inside[:, None], -1.0).flatten(2)  # (n, G, RR)
         top = score.topk(M, dim=-1).indices  # (n, G, M)
         kp = roi["kp_cells"].flatten(2, 3)  # (n, G, RR, 2)
         x_cells = torch.gather(kp, 2, top[..., None].expand(n, G, M, 2))
         x2d = roi_cell_to_image(x_cells, rois["roi_center"], rois["roi_scale"], R)
         sel = lambda t: torch.gather(t.flatten(1)[:, None].expand(n, G, R * R), 2, top)  # noqa: E731 - (n, R, R) -> (n, G, M)
-        valid = sel(inside.to(score.dtype)) > 0.5
+        on_mask = sel(inside.to(score.dtype)) > 0.5
+        valid = seen.view(n, 1, 1).expand(n, G, M) if self.keypoint_head == "heatmap" else on_mask
         weight = torch.gather(score, 2, top).clamp_min(0.0)
-        feat = torch.stack([sel(roi["points"][:, c]) for c in range(3)] + [sel(roi["rgb_out"][:, c]) for c in range(3)], -1)
+        points = roi["points"] * inside[:, None] if self.keypoint_head == "heatmap" else roi["points"]
+        feat = torch.stack([sel(points[:, c]) for c in range(3)] + [sel(roi["rgb_out"][:, c]) for c in range(3)], -1)
         x3d = self.keypoints_of(rois["obj_id"])[:, :, None].expand(n, G, M, 3).contiguous()
         maps = torch.cat((roi["kp_cells"].permute(0, 1, 4, 2, 3).reshape(n, 2 * G, R, R) / R, roi["conf"]), 1)
         return Correspondences(

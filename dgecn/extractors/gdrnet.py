@@ -67,6 +67,7 @@ class GDRNetExtractor(DGECNExtractor):
     reads_xyz_targets = True  # its L_xyz / L_region targets (inst["xyz"], inst["regions"])
     supports_roi_depth = False  # no depth: extractor.roi_depth stays drn
     supports_xyz_aux = False  # its own forward_rois: extractor.xyz_aux stays false
+    supports_keypoint_heatmap = False  # its own forward_rois (coordinates): extractor.keypoint_head stays offset
     keypoint_cells = False  # per-cell 3D coordinates, not keypoints: no keypoint diagnostics
     gives_depth_points = False  # feat: RGB only, its 3D points are 0
 

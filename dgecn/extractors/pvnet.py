@@ -52,6 +52,7 @@ class PVNetExtractor(DGECNExtractor):
     map_channels = None  # sparse form only
     supports_roi_depth = False  # no depth: extractor.roi_depth stays drn
     supports_xyz_aux = False  # its own forward_rois: extractor.xyz_aux stays false
+    supports_keypoint_heatmap = False  # its own forward_rois (vectors): extractor.keypoint_head stays offset
     keypoint_cells = False  # per-cell unit vectors, not keypoints: no keypoint diagnostics
     gives_depth_points = False  # feat: RGB only, its 3D points are 0
 

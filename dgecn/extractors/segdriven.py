@@ -46,6 +46,7 @@ class SegDrivenExtractor(DGECNExtractor):
     """
 
     supports_roi_depth = False  # no depth: extractor.roi_depth stays drn
+    supports_keypoint_heatmap = False  # SegDriven's votes are offsets: extractor.keypoint_head stays offset
 
     def __init__(self, objects: Mapping[int, ObjectModel], keypoints: str = "bbox", **kwargs) -> None:
         if keypoints not in KEYPOINTS:
