@@ -177,7 +177,7 @@ def test_confidence_loss_targets_exp_of_the_error_over_the_scale_in_the_mask():
     assert kp.grad is None or not kp.grad.any()
 
 
-def test_the_confidence_scale_is_dgecns_own_and_segdriven_keeps_exp_of_the_error():
+def test_the_confidence_scale_and_the_heatmap_are_dgecns_own_and_the_others_keep_their_originals():
     """``extractor.conf_scale``: DGECN's default target is exp(-error / 4 cells); SegDriven's
     config keeps the original's exp(-error), whatever DGECN's default is (the CPU tables' sizes
     keep it too: ``test_profiles_size_each_data_set``)."""
@@ -187,7 +187,12 @@ def test_the_confidence_scale_is_dgecns_own_and_segdriven_keeps_exp_of_the_error
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
         dgecn = compose("train", overrides=["paths.output_dir=unused"])
         segdriven = compose("train", overrides=["extractor=segdriven", "paths.output_dir=unused"])
+        others = [compose("train", overrides=[f"extractor={e}", "paths.output_dir=unused"]) for e in ("pvnet", "gdrnet")]
     assert dgecn.extractor.conf_scale == 4.0 and segdriven.extractor.conf_scale == 1.0
+    # DGECN's heatmap head and symmetric targets are its own: the other extractors keep their originals'
+    assert (dgecn.extractor.keypoint_head, dgecn.extractor.symmetry_aware) == ("heatmap", True)
+    for cfg in (segdriven, *others):
+        assert (cfg.extractor.keypoint_head, cfg.extractor.symmetry_aware) == ("offset", False)
 
 
 def test_keypoint_error_vs_centre_is_0_when_exact_and_1_for_the_pose_blind_answer():

@@ -524,12 +524,14 @@ def test_profiles_size_each_data_set(profile, data):
         if profile == "paper":  # the paper's ResNet-50 at full width, GDR-Net's 256-px RoIs on a 64 x 64 grid
             assert (bb.depth, bb.width, cfg.extractor.roi_size, cfg.extractor.out_size) == (50, 1.0, 256, 64)
             assert cfg.extractor.roi_features == "crop" and base.extractor.roi_features == "align"  # the paper's zoom-in crops; RoIAlign on CPU
+            assert (cfg.extractor.keypoint_head, cfg.extractor.symmetry_aware) == ("offset", False)  # the paper's head and targets
+            assert (base.extractor.keypoint_head, base.extractor.symmetry_aware) == ("heatmap", True)  # the 30-min default's
             assert cfg.trainer.max_epochs == (200 if data == "synth" else 40) and cfg.trainer.accelerator == "gpu"
         elif profile == "cpu_long":
             assert bb.name == "efficientnet_lite0" and "depth" not in bb  # the default's backbone
             if data == "synth":  # ... with the zoom-in crops and the confidence target exp(-error) it was measured with
                 assert OmegaConf.to_container(cfg.extractor, resolve=True) == {**OmegaConf.to_container(base.extractor, resolve=True), "roi_features": "crop",
-                                                                               "conf_scale": 1.0}
+                                                                               "conf_scale": 1.0, "keypoint_head": "offset", "symmetry_aware": False}
                 assert (cfg.data.synth.scenes, cfg.trainer.max_epochs, cfg.trainer.val_check_interval) == (384, 3, 0.5)  # distinct views over repeats (README)
             else:  # no cpu_long sizing for the BOP datasets yet
                 assert cfg == base
@@ -537,7 +539,8 @@ def test_profiles_size_each_data_set(profile, data):
             assert (cfg.trainer.max_epochs, cfg.model.pose_from_step) == (12, 60)
             assert (cfg.data.synth.scenes, cfg.data.synth.version) == (16, 1) and (base.data.synth.scenes, base.data.synth.version) == (96, 2)
             assert OmegaConf.to_container(cfg.extractor, resolve=True) == {**OmegaConf.to_container(base.extractor, resolve=True), "roi_features": "crop",
-                                                                           "conf_scale": 1.0}  # the tables were measured with zoom-in crops and exp(-error)
+                                                                           "conf_scale": 1.0, "keypoint_head": "offset", "symmetry_aware": False}
+            # the tables were measured with zoom-in crops, exp(-error), the offset votes and the annotated poses' targets
         else:  # the defaults are the CPU sizes
             assert cfg == base
     elif profile == "cpu_long":  # no cpu_long sizing for the sphere: the defaults

@@ -17,5 +17,6 @@ num_regions: ${oc.select:data.num_regions,64}
 xyz_weight: 10.0
 mask_weight: 10.0
 region_weight: 10.0
-# symmetry_aware (dgecn.yaml's, false): true re-expresses the xyz and region targets of symmetric objects in their
-# canonical equivalent pose (ours; GDR-Net trains on the annotated pose)
+keypoint_head: offset     # its own coordinates (DGECN's keypoint_head does not apply; its default is heatmap)
+symmetry_aware: false     # true re-expresses the xyz and region targets of symmetric objects in their canonical
+                          # equivalent pose (ours; GDR-Net trains on the annotated pose; DGECN's default is true)

@@ -8,6 +8,8 @@ defaults:
 
 _target_: dgecn.extractors.PVNetExtractor
 use_depth: false
+keypoint_head: offset     # its own vectors (DGECN's keypoint_head does not apply; its default is heatmap)
+symmetry_aware: false     # the original trains on the annotated pose (DGECN's default is true)
 inlier_cos: 0.999         # a cell votes for a hypothesis when cos(vector, direction to it) >= this (clean-pvnet)
 vote_seed: 0              # the pair sampling's seed
 vector_weight: 10.0       # x model.lambdas.kp (0.1) = 1: PVNet's 1:1 vector : segmentation loss

@@ -8,4 +8,6 @@ defaults:
 _target_: dgecn.extractors.SegDrivenExtractor
 use_depth: false
 conf_scale: 1.0           # SegDriven's confidence target exp(-error), grid cells (DGECN's default is 4)
+keypoint_head: offset     # SegDriven's per-cell votes (DGECN's default is heatmap)
+symmetry_aware: false     # the original trains on the annotated pose (DGECN's default is true)
 keypoints: bbox           # bbox (the original's 8 box corners + the centre) | fps (DGECN's FPS keypoints + the centre)

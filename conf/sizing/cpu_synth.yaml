@@ -17,5 +17,7 @@ trainer:
 extractor:
   roi_features: crop     # the tables were measured with zoom-in crops (the default is align since)
   conf_scale: 1.0        # ... and with the confidence target exp(-error) (DGECN's default is exp(-error / 4) since 2026-12-24)
+  keypoint_head: offset  # ... with the paper's offset votes (DGECN's default is heatmap since 2026-12-25)
+  symmetry_aware: false  # ... on the annotated poses' targets (DGECN's default is true since 2026-12-25)
 model:
   pose_from_step: 60

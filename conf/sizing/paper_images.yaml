@@ -17,6 +17,8 @@ extractor:
   roi_size: 256
   out_size: 64
   roi_features: crop        # zoom-in crops through the backbone again (GDR-Net's dynamic zoom-in)
+  keypoint_head: offset     # the paper's correspondence head (3.3): per-cell offsets + confidences
+  symmetry_aware: false     # the paper's targets: the annotated pose
   depth_channels: 64
   fuse_channels: 128
   kfa:
