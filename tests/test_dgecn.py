@@ -608,12 +608,13 @@ def test_keypoint_ratios_pool_the_instances_and_leave_the_extractor_as_it_was(dm
 
 def test_keypoint_generalisation_benchmark_fits_a_fixed_batch(root, tmp_path):
     """On one fixed batch the head brings its keypoints closer (its targets, crops and head work),
-    and the CSV holds one row per measurement."""
+    and the CSV holds one row per measurement. With the offset head, whose 30 steps the bounds
+    were set for (the default heatmap memorises one batch slower: ``test_heatmap_head_learns_a_fixed_batch``)."""
     from dgecn.benchmarks.keypoint_generalisation import main
 
     out = tmp_path / "kp.csv"
     r = main(["--fixed-batch", "--steps", "30", "--every", "15", "--csv", str(out), f"data.root={root}", "data.augment=null",
-              "model.optimizer.lr=3e-3", *SMALL_OVERRIDES])
+              "model.optimizer.lr=3e-3", "extractor.keypoint_head=offset", "extractor.symmetry_aware=false", *SMALL_OVERRIDES])
     first, last = r["rows"]
     assert [first["step"], last["step"]] == [15, 30] and last["train_seconds"] > first["train_seconds"] > 0
     # measured with the batch's statistics: this early, BatchNorm's running averages still lag the weights
