@@ -233,8 +233,8 @@ def test_heatmap_loss_is_0_at_the_target_and_grows_as_the_distribution_or_offset
     assert heatmap_loss(shifted, exact, kp_gt, 1.5)[0] > 0.5
     # the cells' own centres as the keypoints: the offset term is the target-weighted distance
     kl_c, off_c = heatmap_loss(logits, cells.expand(2, 1, R, R, 2), kp_gt, 1.5)
-    want = (heatmap_targets(kp_gt, R, 1.5)[..., None] * 0 + (cells - kp_gt[:, :, None, None]).norm(dim=-1)[..., None]).squeeze(-1)
-    want = (heatmap_targets(kp_gt, R, 1.5) * want).flatten(1).sum(1).mean()
+    dist = (cells - kp_gt[:, :, None, None]).norm(dim=-1)  # (2, 1, R, R): each cell centre's distance to the keypoint
+    want = (heatmap_targets(kp_gt, R, 1.5) * dist).flatten(1).sum(1).mean()  # per instance, then the mean over the two
     assert off_c.item() == pytest.approx(want.item(), rel=1e-5) and kl_c.item() == pytest.approx(0.0, abs=1e-5)
     # an instance of weight 0 is not counted; none counted: 0 with gradients
     bad = logits.clone()
