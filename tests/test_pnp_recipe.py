@@ -163,8 +163,6 @@ def test_depth_translation_keeps_lsq_where_no_depth_is_known_and_needs_the_point
     assert torch.equal(t[:3], t_lsq[:3]) and not torch.allclose(t[3:], t_lsq[3:])
     with pytest.raises(ValueError, match="pnp.translation=depth"):
         decode_pose(rot6d, delta, dataclasses.replace(corr, feat=None), fr, "rows", "depth")
-    with pytest.raises(ValueError, match="pnp.refine=gn"):
-        DGPnP(translation="depth", refine="gn")
 
 
 def test_pose_options_are_checked_by_name():
@@ -181,6 +179,31 @@ def test_refine_on_centroids_converges_from_a_wrong_start():
     R0, t0 = b["R_gt"] @ dR, b["t_gt"] + torch.tensor([0.2, -0.1, 0.4])
     R, t, ok = refine_on_centroids(R0, t0, fr, b["corr"].K, iterations=20, differentiable=False)
     assert ok.all() and rot_deg(R, b["R_gt"]).max() < 0.05 and (t - b["t_gt"]).norm(dim=-1).max() < 1e-3
+
+
+def test_refine_gn_with_depth_translation_refines_the_rotation_and_keeps_the_depth():
+    """pnp.refine=gn re-solves the pose on the centroids, then puts the object back at the depth
+    map's range on the refined ray: the keypoints' spread (20 % too wide, so 20 % too near for
+    LM alone) sets the rotation, not the depth."""
+    b = batch(sigma=0.0, ratio=0.0)
+    c = b["corr"].x2d.mean((1, 2), keepdim=True)
+    wide = dataclasses.replace(b["corr"], x2d=c + 1.2 * (b["corr"].x2d - c))
+    corr = _surface_feat(wide, b["t_gt"][:, 2])
+    torch.manual_seed(0)
+    head = DGPnP(k=6, edge_dims=(16, 16), point_dim=16, emb_dim=32, keypoint_dim=16, fc=(32, 16), translation="depth").eval()
+    with torch.no_grad():
+        plain = head(corr)
+        head.refine = "gn"
+        refined = head(corr)
+        head.translation = "lsq"
+        lm_alone = head(corr)
+    err_plain, err_refined = rot_deg(plain.R, b["R_gt"]), rot_deg(refined.R, b["R_gt"])
+    assert err_plain.mean() > 1.0 and err_refined.max() < 0.5 * err_plain.mean()  # degrees
+    assert torch.allclose(refined.R, lm_alone.R)  # the same LM solution ...
+    assert ((lm_alone.t[:, 2] / b["t_gt"][:, 2]) - 1).abs().min() > 0.1  # ... whose range the spread misleads
+    # the range is the depth map's: the surface at t_gt's depth + the head's (untrained, small) offset
+    assert torch.allclose(refined.t[:, 2], plain.t[:, 2], rtol=0.02)
+    assert (refined.t[:, 2] / b["t_gt"][:, 2] - 1).abs().max() < 0.05
 
 
 def test_refined_pose_carries_gradients_to_the_hypotheses():
@@ -300,6 +323,23 @@ def test_every_learned_head_config_composes_with_the_recipe_and_the_paper_set():
 def test_the_dgecn_dgpnp_pair_takes_its_translation_depth_from_the_depth_map(overrides, translation):
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
         assert compose("train", overrides=[*overrides, "paths.output_dir=unused"]).pnp.translation == translation
+
+
+@pytest.mark.parametrize(("overrides", "refine"), [
+    ([], "gn"),  # python train.py: the pair refines DG-PnP's pose at val/test (conf/pairing/dgecn_dgpnp.yaml)
+    (["pnp.refine=none"], "none"),  # the command line wins over the pair's setting
+    (["pnp=pointnet"], "none"),  # the other heads keep the recipe's
+    (["pnp=ransac_epnp"], True),  # ... or their own (RANSAC's LM on the inliers)
+    (["profile=cpu"], "none"),  # the profiles and tables measured as the paper's method
+    (["profile=cpu_long"], "none"),
+    (["profile=paper"], "none"),
+    (["experiment=table4"], "none"),
+    (["experiment=table1", "table1_row=dgecn"], "none"),
+    (["experiment=table1", "table1_row=dgecn", "pnp=ransac_epnp"], True),
+])
+def test_the_dgecn_dgpnp_pair_refines_its_pose_outside_the_papers_settings(overrides, refine):
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base=None):
+        assert compose("train", overrides=[*overrides, "paths.output_dir=unused"]).pnp.refine == refine
 
 
 def test_cluster_pnp_is_near_exact_without_noise_and_has_no_weights():

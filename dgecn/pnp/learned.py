@@ -11,7 +11,9 @@ refines it at test time. The choices are ablatable from the command line:
   frame, GDR-Net's SITE relative to the RoI, or ``lsq``'s ray at the depth of the hypotheses'
   3D points plus a regressed offset;
 * ``pnp.refine=gn|none`` (+ ``refine_iterations``, ``refine_differentiable``): LM on the
-  centroids outside training.
+  centroids outside training. With ``translation=depth`` the refined pose keeps LM's rotation
+  and ray and is put back at the depth map's range (``decode.depth_translation`` with the
+  head's regressed offset): the centroids' spread sets the rotation well and the range badly.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from torch import nn
 from ..extractors.base import Correspondences
 from .base import PnPHead, PoseEstimate
 from .clusters import ROBUST_INITS, ClusterFrame, cluster_frame
-from .decode import ROT6D, ROT_INITS, TRANSLATIONS, affine_rot6d, check_choice, decode_pose
+from .decode import ROT6D, ROT_INITS, TRANSLATIONS, affine_rot6d, check_choice, decode_pose, depth_translation
 from .refine import REFINES, refine_on_centroids
 
 __all__ = ["LearnedPnPHead", "PoseOutput"]
@@ -83,9 +85,6 @@ class LearnedPnPHead(PnPHead):
         self.refine = check_choice("refine", refine, REFINES)
         if meanshift_iterations < 1 or refine_iterations < 1:
             raise ValueError(f"pnp.meanshift_iterations and pnp.refine_iterations must be >= 1, got {meanshift_iterations}, {refine_iterations}")
-        if self.translation == "depth" and self.refine == "gn":
-            raise ValueError("pnp.refine=gn re-solves the translation from the keypoint centroids alone and would undo "
-                             "pnp.translation=depth: use one of them")
         if not 0 < meanshift_h_max <= 1:
             raise ValueError(f"pnp.meanshift_h_max must be in (0, 1] (RoI units), got {meanshift_h_max}")
         self.meanshift_iterations, self.refine_iterations = meanshift_iterations, refine_iterations
@@ -111,4 +110,6 @@ class LearnedPnPHead(PnPHead):
         R, t = decode_pose(rot6d, raw[:, 6:], corr, frame, self.rot6d, self.translation)
         if self.refine == "gn" and not self.training:
             R, t, _ = refine_on_centroids(R, t, frame, corr.K, self.refine_iterations, self.refine_differentiable)
+            if self.translation == "depth":
+                t = depth_translation(R, t, raw[:, 8], corr, frame)
         return PoseEstimate(R=R, t=t, valid=frame.gvalid.any(-1))

@@ -7,6 +7,6 @@ meanshift_h_max: 0.3       # largest mean-shift bandwidth (RoI units); 2.5 x the
 rot6d: rows                # rows | cols: the 6D rotation read as the first two rows or columns
 rot_init: affine           # affine | none: add the weak-perspective rotation fitted to the centres
 translation: lsq           # lsq | cluster | site | depth: least squares given R, the cluster frame, SITE, or lsq's ray at the depth map's depth + a regressed offset
-refine: none               # none | gn: LM on the robust centres at test time
+refine: none               # none | gn: LM on the robust centres at test time (with translation=depth: LM's rotation and ray, the depth map's range)
 refine_iterations: 10
 refine_differentiable: true   # the refined pose carries implicit-function gradients
