@@ -13,6 +13,7 @@
 defaults:
   - override /model: dgecn
 task_name: table1
+dgpnp_refine: none      # the paper's DG-PnP cell: its pose as regressed, like the other learned heads' (conf/pairing/dgecn_dgpnp.yaml)
 # where experiment=table1_extractors put the rows' extractors (its hydra.sweep.dir)
 table1_extractors_dir: ${paths.log_dir}/table1_extractors/${hydra:runtime.choices.data}-${hydra:runtime.choices.profile}-${extractor.backbone.name}-s${seed}
 callbacks:

@@ -7,6 +7,7 @@ defaults:
   - override /extractor: dgecn
   - override /pnp: dgpnp
 task_name: table4
+dgpnp_refine: none      # the paper's DG-PnP cell: its pose as regressed, like the other learned heads' (conf/pairing/dgecn_dgpnp.yaml)
 callbacks:
   pose_images: null
   dgecn_images: null

@@ -11,6 +11,7 @@ extractor:
   conf_scale: 1.0          # not the 30-min default's 4, which scored below 1 here
   keypoint_head: offset    # the paper's offset votes and ...
   symmetry_aware: false    # ... the annotated poses' targets: its runs were measured so (the 30-min default's heatmap is unmeasured here)
+dgpnp_refine: none         # ... and DG-PnP's pose unrefined (with the offsets LM did not pay here: docs/dgecn_defaults.md)
 trainer:
   max_epochs: 3             # 4 did not pay: the DRN depth limits
   val_check_interval: 0.5   # twice an epoch (a fraction, so other sizes keep working: 192 steps here)

@@ -19,5 +19,6 @@ extractor:
   conf_scale: 1.0        # ... and with the confidence target exp(-error) (DGECN's default is exp(-error / 4) since 2026-12-24)
   keypoint_head: offset  # ... with the paper's offset votes (DGECN's default is heatmap since 2026-12-25)
   symmetry_aware: false  # ... on the annotated poses' targets (DGECN's default is true since 2026-12-25)
+dgpnp_refine: none       # ... and DG-PnP's pose unrefined (conf/pairing/dgecn_dgpnp.yaml refines it since 2026-12-25)
 model:
   pose_from_step: 60

@@ -29,3 +29,4 @@ model:
     lr: 2.0e-4
 trainer:
   accelerator: gpu
+dgpnp_refine: none          # the paper's DG-PnP: its pose as regressed, no LM (conf/pairing/dgecn_dgpnp.yaml)
