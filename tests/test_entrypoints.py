@@ -529,9 +529,10 @@ def test_profiles_size_each_data_set(profile, data):
             assert cfg.trainer.max_epochs == (200 if data == "synth" else 40) and cfg.trainer.accelerator == "gpu"
         elif profile == "cpu_long":
             assert bb.name == "efficientnet_lite0" and "depth" not in bb  # the default's backbone
-            if data == "synth":  # ... with the zoom-in crops and the confidence target exp(-error) it was measured with
+            if data == "synth":  # ... with the zoom-in crops and the confidence target exp(-error) it was measured with, the default's heatmap head
                 assert OmegaConf.to_container(cfg.extractor, resolve=True) == {**OmegaConf.to_container(base.extractor, resolve=True), "roi_features": "crop",
-                                                                               "conf_scale": 1.0, "keypoint_head": "offset", "symmetry_aware": False}
+                                                                               "conf_scale": 1.0}
+                assert (cfg.extractor.keypoint_head, cfg.extractor.symmetry_aware, cfg.pnp.refine) == ("heatmap", True, "gn")
                 assert (cfg.data.synth.scenes, cfg.trainer.max_epochs, cfg.trainer.val_check_interval) == (384, 3, 0.5)  # distinct views over repeats (README)
             else:  # no cpu_long sizing for the BOP datasets yet
                 assert cfg == base

@@ -330,8 +330,8 @@ def test_the_dgecn_dgpnp_pair_takes_its_translation_depth_from_the_depth_map(ove
     (["pnp.refine=none"], "none"),  # the command line wins over the pair's setting
     (["pnp=pointnet"], "none"),  # the other heads keep the recipe's
     (["pnp=ransac_epnp"], True),  # ... or their own (RANSAC's LM on the inliers)
+    (["profile=cpu_long"], "gn"),  # the long schedule: the 30-min default's head and refinement
     (["profile=cpu"], "none"),  # the profiles and tables measured as the paper's method
-    (["profile=cpu_long"], "none"),
     (["profile=paper"], "none"),
     (["experiment=table4"], "none"),
     (["experiment=table1", "table1_row=dgecn"], "none"),

@@ -49,7 +49,7 @@ fuse_channels: 64
 conf_scale: 4.0           # confidence target exp(-error / conf_scale), grid cells (ours; the paper gives none; SegDriven's exp(-error)
                           # is 1). profile=cpu|cpu_long on synth keep 1 (conf/sizing/). Why: docs/dgecn_defaults.md
 keypoint_head: heatmap    # heatmap (ours): per keypoint a softmax over the RoI's cells + sub-cell offsets, hypotheses = its likeliest
-                          # cells anywhere in the RoI | offset: per-cell votes + confidences (the paper's, SegDriven's; profile=cpu|cpu_long|paper
+                          # cells anywhere in the RoI | offset: per-cell votes + confidences (the paper's, SegDriven's; profile=cpu|paper
                           # keep it). Why: docs/dgecn_defaults.md
 heatmap_sigma: 1.5        # heatmap: the target Gaussian's width, cells
 heatmap_weight: 10.0      # heatmap: its terms' weight in loss_kp, x model.lambdas.kp (0.1, chosen for the offsets' cells) = 1
@@ -59,4 +59,4 @@ pad_scale: ${oc.select:data.pad_scale,1.5}
 mask_threshold: 0.5
 symmetry_aware: true      # true: keypoint targets of symmetric objects from their canonical equivalent pose (closest to the
                           # camera frame), so a flipped brick or a turned cone has one target (ours; a heatmap's modes would
-                          # otherwise split between the equivalents) | false (the paper's; profile=cpu|cpu_long|paper keep it)
+                          # otherwise split between the equivalents) | false (the paper's; profile=cpu|paper keep it)
